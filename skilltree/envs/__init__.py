@@ -1,0 +1,1 @@
+"""Environments: MiniKitchen (built in) and adapters."""

@@ -1,0 +1,1 @@
+"""Explanations: tree drawings, decision paths, skill x subtask matrices."""

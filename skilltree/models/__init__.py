@@ -1,0 +1,1 @@
+"""Neural models: the soft decision tree and the VQ skill model."""

@@ -1,0 +1,1 @@
+"""Stage 2: hierarchical rollout, replay, and discrete SAC with a skill prior."""
