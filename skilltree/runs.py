@@ -155,7 +155,9 @@ def read_metrics(path: str | os.PathLike[str]) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def metric_series(path: str | os.PathLike[str], stage: str, name: str) -> tuple[list[int], list[float]]:
+def metric_series(
+    path: str | os.PathLike[str], stage: str, name: str
+) -> tuple[list[int], list[float]]:
     """(steps, values) of one scalar of one stage."""
     steps, values = [], []
     for row in read_metrics(path):

@@ -1,0 +1,116 @@
+"""The `skilltree` command line: one command, a subcommand per pipeline stage.
+
+Each subcommand takes the whole run configuration (`skilltree.config.Config`), so any field can be
+set from the command line (`--train.delta 2.0`) or a JSON/YAML file (`--config file.yaml`), and
+every stage of one run agrees on it. User errors print one line and exit with status 1.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+
+from rich.console import Console
+
+from skilltree.errors import SkillTreeError
+
+console = Console(stderr=True)
+
+COMMANDS: dict[str, str] = {
+    "collect": "Generate the task-agnostic play dataset with the scripted demonstrator (Minari).",
+    "pretrain": "Stage 1: learn K discrete skills (VQ-VAE, closed-loop decoder), the tree prior.",
+    "train": "Stage 2: train the soft-tree policy by discrete SAC with a KL to the skill prior.",
+    "distill": "Stage 3: distil the policy into a CART (D and DC+D variants), measure fidelity.",
+    "evaluate": "Evaluate SkillTree, D and DC+D like the paper's Table 1 (ACS, success, leaves).",
+    "explain": "Draw the tree, the skill x subtask matrix, a skill timeline and decision paths.",
+    "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",
+}
+
+
+FLAG_ALIASES: dict[str, dict[str, str]] = {
+    "collect": {"--episodes": "--collect.episodes"},
+}
+"""Short flags for the most common option of a command (`skilltree collect --episodes 600`)."""
+
+
+def _apply_aliases(command: str, args: list[str]) -> list[str]:
+    aliases = FLAG_ALIASES.get(command, {})
+    out = []
+    for a in args:
+        flag, eq, value = a.partition("=")
+        out.append(aliases.get(flag, flag) + eq + value if flag in aliases else a)
+    return out
+
+
+def _usage() -> str:
+    lines = ["usage: skilltree COMMAND [--help] [OPTIONS]", "", "commands:"]
+    lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
+    lines += ["", "Run `skilltree COMMAND --help` for the options of one command."]
+    return "\n".join(lines)
+
+
+def _prescan(args: Sequence[str], flag: str) -> str | None:
+    """The value of `--flag X` or `--flag=X` in args, if present (last one wins)."""
+    value = None
+    for i, a in enumerate(args):
+        if a == flag and i + 1 < len(args):
+            value = args[i + 1]
+        elif a.startswith(flag + "="):
+            value = a.split("=", 1)[1]
+    return value
+
+
+def parse_config(command: str, args: Sequence[str]):
+    """Build the layered Config for `command` from preset, budget, override file and flags."""
+    import tyro
+
+    from skilltree.config import Config, build_config, load_override_file
+
+    file_overrides = {}
+    cfg_file = _prescan(args, "--config")
+    if cfg_file is not None:
+        file_overrides = load_override_file(cfg_file)
+    default = build_config(
+        env=_prescan(args, "--env") or file_overrides.get("env", "minikitchen-mkbl"),
+        budget=_prescan(args, "--budget") or file_overrides.get("budget", "default"),
+        file_overrides=file_overrides,
+    )
+    return tyro.cli(
+        Config,
+        default=default,
+        args=list(args),
+        prog=f"skilltree {command}",
+        description=COMMANDS[command],
+    )
+
+
+def _handler(command: str) -> Callable:
+    from skilltree import pipeline
+
+    return getattr(pipeline, f"run_{command}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    command, rest = args[0], args[1:]
+    rest = _apply_aliases(command, rest)
+    if command not in COMMANDS:
+        console.print(f"error: unknown command '{command}'\n\n{_usage()}", markup=False)
+        return 2
+    try:
+        config = parse_config(command, rest)
+        _handler(command)(config)
+    except SkillTreeError as exc:
+        console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    except KeyboardInterrupt:
+        console.print("interrupted: rerun with --resume to continue from the last checkpoint")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""The configuration of a whole run: one dataclass per stage, composed into `Config`.
+
+Every field has a docstring (shown by `--help`). A run's configuration is built in three layers,
+each overriding the one before: the environment preset and named budget (`skilltree.presets`), an
+optional JSON/YAML file (`--config file.yaml`, nested like `Config`), then command-line flags
+(`--train.delta 2.0`). The result is written to `runs/<name>/config.json`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import types
+import typing
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from skilltree.collect import CollectConfig
+from skilltree.distill import DistillConfig
+from skilltree.errors import SkillTreeError
+from skilltree.evaluate import EvaluateConfig
+from skilltree.explain.report import ExplainConfig
+from skilltree.presets import EnvPreset, resolve_budget, resolve_preset
+from skilltree.pretrain import PretrainConfig
+from skilltree.rl.sac import TrainConfig
+from skilltree.runs import fingerprint
+
+
+@dataclass
+class Config:
+    """Everything one `skilltree` run needs."""
+
+    env: str = "minikitchen-mkbl"
+    """Environment preset: minikitchen-mkbl, minikitchen-mlsh (minikitchen = minikitchen-mkbl)."""
+    budget: str = "default"
+    """Named compute budget: tiny (smoke test, seconds) or default (the README's numbers)."""
+    seed: int = 0
+    """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
+    run_name: str | None = None
+    """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`)."""
+    runs_root: Path = Path("runs")
+    """Folder holding run directories."""
+    dataset: str | None = None
+    """Minari dataset id or path to learn from; default: the preset's generated play data."""
+    config: Path | None = None
+    """JSON or YAML file of overrides (nested like this config), applied before the flags."""
+    resume: bool = False
+    """Continue an interrupted stage from its last checkpoint instead of starting it afresh."""
+    progress: bool = True
+    """Show progress bars."""
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    """Stage 0: generate the task-agnostic play dataset with the scripted demonstrator."""
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    """Stage 1: learn discrete skills and the skill prior."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Stage 2: train the soft-decision-tree policy by discrete SAC with the skill prior."""
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    """Stage 3: distil the policy into a CART (D and DC+D)."""
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    """Evaluate every policy like the paper's Table 1."""
+    explain: ExplainConfig = field(default_factory=ExplainConfig)
+    """Figures and text that explain the skills and the tree."""
+
+    @property
+    def preset(self) -> EnvPreset:
+        return resolve_preset(self.env)
+
+    @property
+    def run_dir_path(self) -> Path:
+        name = self.run_name
+        if name is None:
+            name = f"{self.preset.name}-seed{self.seed}"
+            if self.budget != "default":
+                name += f"-{self.budget}"
+        return self.runs_root / name
+
+    def dataset_ref(self) -> str:
+        """The dataset id (or path) this run learns from."""
+        if self.dataset is not None:
+            return self.dataset
+        return self.collect.resolved_dataset_id(self.preset.family)
+
+    def stage_fingerprint(self, stage: str) -> str:
+        """Hash of everything that determines `stage`'s output, upstream stages included."""
+        order = ["collect", "pretrain", "train", "distill", "evaluate", "explain"]
+        upto = order[: order.index(stage) + 1]
+        parts: dict[str, Any] = {"dataset": self.dataset_ref()}
+        if stage != "collect":
+            parts["seed"] = self.seed
+        if "train" in upto:
+            parts["env"] = self.preset.name
+        for s in upto:
+            if s == "collect" and self.dataset is not None:
+                continue  # an external dataset is identified by its id alone
+            parts[s] = asdict(getattr(self, s))
+        return fingerprint(parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["runs_root"] = str(self.runs_root)
+        return d
+
+
+# -- building a Config from layers ---------------------------------------------------------------
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Convert a JSON/YAML value to the field's declared type (enough for our simple configs)."""
+    if isinstance(annotation, str):
+        annotation = eval(annotation, vars(typing), {"Path": Path})  # noqa: S307 (our own types)
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except (TypeError, ValueError, SkillTreeError):
+                continue
+        raise SkillTreeError(f"{where}: cannot use {value!r} as {annotation}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise SkillTreeError(f"{where}: {value!r} is not one of {list(args)}")
+        return value
+    if origin in (tuple, list):
+        if not isinstance(value, list | tuple):
+            raise SkillTreeError(f"{where}: expected a list, got {value!r}")
+        inner = args[0] if args else Any
+        seq = [_coerce(v, inner, where) if inner is not Any else v for v in value]
+        return tuple(seq) if origin is tuple else seq
+    if annotation is Path:
+        return Path(value)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise SkillTreeError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not float(value).is_integer():
+            raise SkillTreeError(f"{where}: expected an integer, got {value!r}")
+        return int(value)
+    if annotation is float:
+        if isinstance(value, bool):
+            raise SkillTreeError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise SkillTreeError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def apply_overrides(obj: Any, overrides: dict[str, Any], where: str = "config") -> Any:
+    """Return a copy of dataclass `obj` with nested `overrides` applied; unknown keys are errors."""
+    if not isinstance(overrides, dict):
+        raise SkillTreeError(f"{where}: expected a mapping, got {type(overrides).__name__}")
+    by_name = {f.name: f for f in fields(obj)}
+    hints = typing.get_type_hints(type(obj), localns={"Path": Path})
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        key = key.replace("-", "_")
+        if key not in by_name:
+            valid = ", ".join(by_name)
+            raise SkillTreeError(f"{where}: unknown field '{key}' (valid: {valid})")
+        current = getattr(obj, key)
+        if is_dataclass(current):
+            changes[key] = apply_overrides(current, value, f"{where}.{key}")
+        else:
+            changes[key] = _coerce(value, hints[key], f"{where}.{key}")
+    return replace(obj, **changes)
+
+
+def load_override_file(path: str | Path) -> dict[str, Any]:
+    """Read a JSON or YAML override file (nested like `Config`)."""
+    path = Path(path)
+    if not path.exists():
+        raise SkillTreeError(f"{path}: config file not found")
+    text = path.read_text()
+    try:
+        if path.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        else:
+            data = json.loads(text)
+    except Exception as exc:
+        raise SkillTreeError(f"{path}: cannot parse config file ({exc})") from None
+    if not isinstance(data, dict):
+        raise SkillTreeError(f"{path}: the top level must be a mapping of config sections")
+    return data
+
+
+def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def build_config(
+    env: str = "minikitchen-mkbl",
+    budget: str = "default",
+    file_overrides: dict[str, Any] | None = None,
+) -> Config:
+    """The defaults for `env` and `budget`, with a file's overrides on top (CLI flags come last)."""
+    file_overrides = dict(file_overrides or {})
+    env = file_overrides.pop("env", env)
+    budget = file_overrides.pop("budget", budget)
+    preset = resolve_preset(env)
+    layers = _deep_merge(preset.overrides, resolve_budget(budget))
+    layers = _deep_merge(layers, file_overrides)
+    return apply_overrides(Config(env=env, budget=budget), layers)
+
+
+def config_from_dict(d: dict[str, Any]) -> Config:
+    """Rebuild a `Config` from `Config.to_dict()` output (e.g. a run's config.json)."""
+    return apply_overrides(Config(), d)

@@ -1,0 +1,96 @@
+"""Evaluation like the paper's Table 1: ACS, per-subtask success and leaf counts of each policy.
+
+ACS (average completed subtasks) counts subtasks completed in the task's prescribed order; the
+episode ends when all are done or at the horizon. Every policy is evaluated on the same start
+states (one seed) with the same frozen decoder, so rows differ only in how skills are chosen:
+
+- `Prior`: the Stage-1 skill prior, sampled (what RL starts from; a reference, not in the paper);
+- `SkillTree`: the trained soft-decision-tree policy, skills sampled from its soft mixture;
+- `SkillTree (greedy)`: the same tree, its soft mixture's most likely skill;
+- `SkillTree (hard)`: the same tree with hard routing (most probable leaf, its top skill);
+- `SkillTree D` / `SkillTree DC+D`: the distilled CARTs (k = tree(s), z = fine-tuned Z[k]).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from skilltree.rl.rollout import Selector, run_episodes
+
+
+@dataclass
+class EvaluateConfig:
+    """How policies are evaluated."""
+
+    episodes: int = 100
+    """Episodes per policy (the paper's Table 1 averages over episodes and seeds)."""
+    num_envs: int = 20
+    """Episodes run side by side in the batched environment."""
+    seed_offset: int = 10_000
+    """Evaluation start states use seed + this offset, so they differ from training episodes."""
+
+
+@dataclass(frozen=True)
+class PolicyResult:
+    """One row of the results table."""
+
+    name: str
+    acs_mean: float
+    acs_std: float
+    leaves: int | None
+    success: dict[str, float]
+    """Success rate of each subtask of the task, counted in order (the reward's definition)."""
+    length_mean: float
+    episodes: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "acs_mean": self.acs_mean, "acs_std": self.acs_std,
+            "leaves": self.leaves, "success": self.success, "length_mean": self.length_mean,
+            "episodes": self.episodes,
+        }
+
+
+def evaluate_policy(
+    name: str,
+    select: Selector,
+    env: Any,
+    decode: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    codebook: torch.Tensor,
+    tasks: Sequence[str],
+    episodes: int,
+    seed: int,
+    horizon: int,
+    leaves: int | None = None,
+) -> PolicyResult:
+    """Run `episodes` episodes of one high-level policy and summarise them."""
+    eps = run_episodes(env, decode, codebook, select, episodes, horizon, seed=seed)
+    acs = np.array([e.num_completed for e in eps], dtype=np.float64)
+    # Subtask j of the task counts as achieved iff at least j+1 were completed in order.
+    success = {t: float(np.mean(acs > j)) for j, t in enumerate(tasks)}
+    return PolicyResult(
+        name=name, acs_mean=float(acs.mean()), acs_std=float(acs.std()), leaves=leaves,
+        success=success, length_mean=float(np.mean([e.length for e in eps])), episodes=len(eps),
+    )
+
+
+def results_table(rows: Sequence[PolicyResult], tasks: Sequence[str], title: str) -> str:
+    """The paper's Table 1 layout (method, ACS mean +- std, leaves) plus per-subtask success."""
+    head = ["Method", "ACS", "Leaves", *[f"{t}" for t in tasks], "Ep. length"]
+    lines = [f"### {title}", "", "| " + " | ".join(head) + " |",
+             "|" + "|".join(["---"] * len(head)) + "|"]
+    for r in rows:
+        leaves = "-" if r.leaves is None else str(r.leaves)
+        cells = [r.name, f"{r.acs_mean:.2f} ± {r.acs_std:.2f}", leaves,
+                 *[f"{r.success[t]:.2f}" for t in tasks], f"{r.length_mean:.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(f"ACS = subtasks completed in the prescribed order, mean ± std over "
+                 f"{rows[0].episodes if rows else 0} episodes; subtask columns = fraction of "
+                 f"episodes that completed that subtask in order.")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,93 @@
+"""Per-environment presets and named compute budgets.
+
+A preset names an environment (a Gymnasium id plus an ordered task), the play dataset it learns
+from, and the hyperparameters that differ between environments (number of skills K, target
+divergence delta, the data-cleaning threshold). A budget scales the work of every stage; `default`
+is what the README's numbers use, `tiny` is a smoke test that finishes in seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from skilltree.errors import SkillTreeError
+
+
+@dataclass(frozen=True)
+class EnvPreset:
+    """What one `--env` value means."""
+
+    name: str
+    """The preset's name, as given to `--env`."""
+    family: str
+    """The environment family whose play data the preset uses (`minikitchen`, `kitchen`)."""
+    env_id: str
+    """The registered Gymnasium id of the evaluation task."""
+    play_env_id: str
+    """The registered Gymnasium id the play dataset is recorded on (no task, no reward)."""
+    tasks: tuple[str, ...]
+    """The ordered subtasks of the evaluation task."""
+    max_episode_steps: int
+    """Episode horizon of the evaluation task."""
+    overrides: dict[str, Any]
+    """Config overrides, nested as in `Config` (e.g. {"train": {"delta": 1.5}})."""
+
+
+_MINIKITCHEN_COMMON: dict[str, Any] = {
+    "pretrain": {"num_skills": 16},
+    "train": {"delta": 1.5},
+    "distill": {"dc_threshold": 2},
+}
+
+PRESETS: dict[str, EnvPreset] = {
+    "minikitchen-mkbl": EnvPreset(
+        name="minikitchen-mkbl",
+        family="minikitchen",
+        env_id="MiniKitchen-MKBL-v0",
+        play_env_id="MiniKitchen-v0",
+        tasks=("microwave", "kettle", "bottom burner", "light switch"),
+        max_episode_steps=280,
+        overrides=_MINIKITCHEN_COMMON,
+    ),
+    "minikitchen-mlsh": EnvPreset(
+        name="minikitchen-mlsh",
+        family="minikitchen",
+        env_id="MiniKitchen-MLSH-v0",
+        play_env_id="MiniKitchen-v0",
+        tasks=("microwave", "light switch", "slide cabinet", "hinge cabinet"),
+        max_episode_steps=280,
+        overrides=_MINIKITCHEN_COMMON,
+    ),
+}
+ALIASES = {"minikitchen": "minikitchen-mkbl"}
+"""`--env minikitchen` names the family; its task defaults to MKBL (the paper's first)."""
+
+# Work per stage for each named budget. Keys mirror `Config` sections.
+BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
+    "tiny": {
+        "collect": {"episodes": 40},
+        "pretrain": {"steps": 60, "batch_size": 64, "eval_every": 30, "checkpoint_every": 30},
+        "train": {"total_env_steps": 6000, "warmup_transitions": 64, "batch_size": 64,
+                  "eval_every": 3000, "eval_episodes": 4, "checkpoint_every": 3000},
+        "distill": {"episodes": 24},
+        "evaluate": {"episodes": 8},
+        "explain": {"episodes_per_skill": 2},
+    },
+    "default": {},
+}
+
+
+def resolve_preset(name: str) -> EnvPreset:
+    """The preset for `--env NAME`, or a one-line error listing the valid names."""
+    key = ALIASES.get(name, name)
+    if key not in PRESETS:
+        valid = ", ".join(sorted([*PRESETS, *ALIASES]))
+        raise SkillTreeError(f"unknown --env '{name}'; valid presets: {valid}")
+    return PRESETS[key]
+
+
+def resolve_budget(name: str) -> dict[str, dict[str, Any]]:
+    if name not in BUDGETS:
+        raise SkillTreeError(f"unknown --budget '{name}'; valid budgets: {', '.join(BUDGETS)}")
+    return BUDGETS[name]
