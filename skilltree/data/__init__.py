@@ -1,0 +1,1 @@
+"""Offline data: the episode record, Minari I/O with validation, and window sampling."""
