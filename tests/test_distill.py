@@ -1,0 +1,311 @@
+"""Stage 3 distillation core: data cleaning, constant features, held-out fidelity, JSON I/O."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from sklearn.tree import DecisionTreeClassifier, export_text
+
+from skilltree.distill import (
+    DistillConfig,
+    DistilledTree,
+    HighLevelDataset,
+    constant_features,
+    dc_filter,
+    fit_distilled_tree,
+)
+from skilltree.errors import ArtifactError, DatasetError, SkillTreeError
+
+GRID = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.7, 0.8, 0.9])
+"""f0 values every trajectory visits twice, so train and held-out see the same values."""
+
+
+def _random_dataset(seed: int = 0, n_traj: int = 60, length: int = 20, dim: int = 6):
+    """Policy probabilities that depend on a few features, one constant goal feature."""
+    rng = np.random.default_rng(seed)
+    states, labels, probs = [], [], []
+    for _ in range(n_traj):
+        s = rng.random((length, dim))
+        s[:, 3] = 0.75  # a constant "goal" dimension
+        logits = 6 * np.stack([s[:, 0], s[:, 1], 0.5 * s[:, 2] + 0.5 * s[:, 0], s[:, 4]], axis=1)
+        p = np.exp(logits)
+        p /= p.sum(axis=1, keepdims=True)
+        states.append(s)
+        probs.append(p)
+        labels.append(np.array([rng.choice(4, p=row) for row in p]))
+    completed = rng.integers(0, 6, n_traj)
+    return HighLevelDataset.from_trajectories(states, labels, completed, probs)
+
+
+NAMES6 = ["microwave", "kettle", "burner", "goal_x", "light", "slide"]
+SKILLS4 = ["open microwave", "move kettle", "turn burner", "flip light"]
+
+
+def test_from_trajectories_stacks_and_numbers_trajectories():
+    s = [np.zeros((2, 3)), np.ones((3, 3))]
+    data = HighLevelDataset.from_trajectories(s, [np.array([0, 1]), np.array([2, 2, 0])], [1, 4])
+    assert data.states.shape == (5, 3)
+    np.testing.assert_array_equal(data.trajectory_ids, [0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(data.labels, [0, 1, 2, 2, 0])
+    np.testing.assert_array_equal(data.completed, [1, 4])
+    assert data.policy_probs is None
+    np.testing.assert_array_equal(data.most_likely(), data.labels)  # no probs: labels are greedy
+    assert not data.states.flags.writeable
+
+
+def test_dataset_validation_messages():
+    with pytest.raises(DatasetError, match="labels must be"):
+        HighLevelDataset(np.zeros((3, 2)), np.zeros(2, int), np.zeros(3, int), np.zeros(1, int))
+    with pytest.raises(DatasetError, match="trajectory ids must lie in 0..0"):
+        HighLevelDataset(np.zeros((2, 2)), np.zeros(2, int), np.array([0, 1]), np.zeros(1, int))
+    with pytest.raises(DatasetError, match="state 1 is not finite"):
+        HighLevelDataset(
+            np.array([[0.0, 1.0], [np.nan, 0.0]]), np.zeros(2, int), np.zeros(2, int), [3]
+        )
+    with pytest.raises(DatasetError, match=">= K = 2"):
+        HighLevelDataset(np.zeros((1, 2)), [2], [0], [3], policy_probs=np.full((1, 2), 0.5))
+
+
+def test_dc_filter_keeps_exactly_trajectories_above_threshold():
+    completed = [0, 3, 2, 5, 3, 1]
+    # Trajectory i has i + 1 states whose only feature is i, so kept states are identifiable.
+    states = [np.full((i + 1, 1), float(i)) for i in range(6)]
+    labels = [np.full(i + 1, i % 2) for i in range(6)]
+    data = HighLevelDataset.from_trajectories(states, labels, completed)
+
+    kept = dc_filter(data, 2)
+    np.testing.assert_array_equal(kept.completed, [3, 5, 3])  # trajectories 1, 3, 4; not 2 (== 2)
+    np.testing.assert_array_equal(kept.states[:, 0], [1, 1, 3, 3, 3, 3, 4, 4, 4, 4, 4])
+    np.testing.assert_array_equal(kept.trajectory_ids, [0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 2])
+    np.testing.assert_array_equal(kept.labels, [1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0])
+
+    np.testing.assert_array_equal(dc_filter(data, 1).completed, [3, 2, 5, 3])  # Office's value
+    assert dc_filter(data, None) is data
+    assert dc_filter(data, 5).n_states == 0
+
+
+def test_constant_features_hand_case():
+    states = np.array(
+        [
+            [1.0, 0.0, 7.0, 2.0, 3.0],
+            [1.0, 0.5, 7.0, 2.0, 3.0],
+            [1.0, 0.0, 7.0, 2.0 + 1e-6, 3.0 + 1e-9],  # 1e-9 is below float32 resolution at 3
+        ]
+    )
+    names = ["a", "b", "goal", "small", "tiny"]
+    assert constant_features(states, names) == ["a", "goal", "tiny"]
+    with pytest.raises(SkillTreeError, match="do not match 3 names"):
+        constant_features(states, ["a", "b", "c"])
+
+
+def test_constant_features_are_dropped_and_never_split_on():
+    data = _random_dataset()
+    tree, report = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
+    assert report["constant_features"] == ["goal_x"]
+    assert tree.used_feature_names == ["microwave", "kettle", "burner", "light", "slide"]
+    np.testing.assert_array_equal(tree.used_columns, [0, 1, 2, 4, 5])
+    split_features = tree.estimator.tree_.feature[tree.estimator.tree_.children_left != -1]
+    assert split_features.size > 0
+    assert "goal_x" not in {tree.used_feature_names[f] for f in split_features}
+    # The goal dimension has no influence on the decision, whatever value it takes at test time.
+    probe = np.random.default_rng(1).random((200, 6))
+    moved = probe.copy()
+    moved[:, 3] = -50.0
+    np.testing.assert_array_equal(tree.predict(probe), tree.predict(moved))
+
+
+def test_feature_constant_only_in_training_trajectories_is_dropped():
+    # Feature 1 varies only in held-out trajectories: the fit never sees it vary.
+    cfg = DistillConfig(dc_threshold=None, heldout_fraction=0.2, seed=3)
+    n_traj = 10
+    # The documented split: held-out = the first round(0.2 * 10) = 2 ids of the seed's permutation.
+    held_ids = set(np.random.default_rng(cfg.seed).permutation(n_traj)[:2].tolist())
+    states, labels = [], []
+    for i in range(n_traj):
+        s = np.zeros((16, 2))
+        s[:, 0] = np.tile(GRID, 2)
+        s[:, 1] = np.linspace(-1, 1, 16) if i in held_ids else 0.25
+        states.append(s)
+        labels.append((s[:, 0] > 0.5).astype(int))
+    data = HighLevelDataset.from_trajectories(states, labels, [0] * n_traj)
+    tree, report = fit_distilled_tree(data, ["x", "varies_held_out"], ["low", "high"], cfg)
+    assert report["constant_features"] == ["varies_held_out"]
+    assert report["fidelity"] == 1.0
+
+
+def _inverted_heldout_dataset(cfg: DistillConfig, n_traj: int, invert: set[int] | None = None):
+    """Train trajectories label x > 0.5 as skill 1; held-out ones in `invert` get the opposite.
+
+    The held-out ids come from the documented split: the same permutation fit uses.
+    """
+    order = np.random.default_rng(cfg.seed).permutation(n_traj)
+    n_held = max(1, int(round(cfg.heldout_fraction * n_traj)))
+    held = order[:n_held].tolist()
+    invert = set(held) if invert is None else invert
+    states, labels = [], []
+    for i in range(n_traj):
+        x = np.tile(GRID, 2)[:, None]
+        y = (x[:, 0] > 0.5).astype(int)
+        labels.append(1 - y if i in invert else y)
+        states.append(x)
+    return HighLevelDataset.from_trajectories(states, labels, [3] * n_traj), held
+
+
+def test_fidelity_is_measured_on_heldout_trajectories_only():
+    cfg = DistillConfig(dc_threshold=None, heldout_fraction=0.2, seed=7)
+    data, held = _inverted_heldout_dataset(cfg, n_traj=10)
+    tree, report = fit_distilled_tree(data, ["x"], ["low", "high"], cfg)
+    assert report["n_heldout_trajectories"] == 2 and report["n_train_trajectories"] == 8
+    assert report["n_heldout_states"] == 32 and report["n_train_states"] == 128
+    assert report["train_agreement"] == 1.0
+    assert report["fidelity"] == 0.0  # 1.0 if measured on training data, 0.8 on everything
+    # Invert only one of the two held-out trajectories: exactly half the held-out states agree.
+    data, held = _inverted_heldout_dataset(cfg, n_traj=10, invert={held[0]})
+    _, report = fit_distilled_tree(data, ["x"], ["low", "high"], cfg)
+    assert report["fidelity"] == 0.5
+    assert report["fidelity_majority_baseline"] == 0.5  # half the grid is above 0.5
+
+
+def test_fidelity_reference_is_the_most_likely_skill_even_with_sampled_labels():
+    # One feature on a grid; the policy's argmax is x > 0.5 but one sampled label in four at
+    # x = 0.1 is skill 1. Each grid value is its own leaf region, whose majority stays correct.
+    n_traj, states, labels, probs = 10, [], [], []
+    for _ in range(n_traj):
+        x = np.tile(GRID, 4)
+        argmax = (x > 0.5).astype(int)
+        sampled = argmax.copy()
+        sampled[0] = 1  # the first visit of x = 0.1 in each trajectory sampled the other skill
+        p = np.where(argmax[:, None] == np.arange(2), 0.7, 0.3)
+        states.append(x[:, None])
+        labels.append(sampled)
+        probs.append(p)
+    data = HighLevelDataset.from_trajectories(states, labels, [3] * n_traj, probs)
+    cfg = DistillConfig(dc_threshold=None, labels="sampled", seed=0)
+    tree, report = fit_distilled_tree(data, ["x"], ["low", "high"], cfg)
+    assert report["fidelity_reference"] == "argmax policy_probs"
+    assert report["fidelity"] == 1.0
+    assert report["train_agreement"] == pytest.approx(1 - 8 / (8 * 32))  # 8 train flips, 1 each
+    assert report["train_fidelity"] == 1.0
+    tree_ml, report_ml = fit_distilled_tree(
+        data, ["x"], ["low", "high"], DistillConfig(dc_threshold=None, labels="most_likely")
+    )
+    assert report_ml["train_agreement"] == 1.0 and report_ml["fidelity"] == 1.0
+
+
+def test_dc_threshold_applies_before_the_split_and_empty_result_is_an_error():
+    data = _random_dataset(n_traj=40)
+    expected = int(np.sum(data.completed > 2))
+    _, report = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig())
+    assert report["n_trajectories"] == 40
+    assert report["n_trajectories_kept"] == expected
+    assert report["n_train_trajectories"] + report["n_heldout_trajectories"] == expected
+    assert report["n_heldout_trajectories"] == round(0.2 * expected)
+    with pytest.raises(DatasetError, match="kept no trajectory"):
+        fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=99))
+
+
+def test_fit_respects_depth_and_is_deterministic():
+    data = _random_dataset(n_traj=80)
+    cfg = DistillConfig(dc_threshold=None, max_depth=4, seed=5)
+    a, report = fit_distilled_tree(data, NAMES6, SKILLS4, cfg)
+    b, _ = fit_distilled_tree(data, NAMES6, SKILLS4, cfg)
+    assert a.depth <= 4 and a.n_leaves <= 16
+    assert report["depth"] == a.depth and report["n_leaves"] == a.n_leaves
+    assert a.to_json() == b.to_json()
+    assert (
+        0.0 <= report["fidelity"] <= 1.0
+        and report["fidelity"] > report["fidelity_majority_baseline"]
+    )
+
+
+def test_predict_takes_full_states_and_selects_used_columns():
+    data = _random_dataset()
+    tree, _ = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
+    x = np.random.default_rng(2).random((300, 6))
+    used = np.ascontiguousarray(x[:, [0, 1, 2, 4, 5]].astype(np.float32))
+    expected = tree.estimator.predict(used, check_input=False)
+    np.testing.assert_array_equal(tree.predict(x), expected)
+    assert tree.act(x[0]) == int(expected[0])
+    assert tree.predict(x).dtype == np.int64
+    with pytest.raises(SkillTreeError, match="expected states with 6 features"):
+        tree.predict(x[:, :5])
+
+
+def test_estimator_is_a_sklearn_tree_with_the_callers_feature_names():
+    data = _random_dataset()
+    tree, _ = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
+    assert isinstance(tree.estimator, DecisionTreeClassifier)
+    assert list(tree.estimator.feature_names_in_) == tree.used_feature_names
+
+
+def test_json_round_trip_gives_an_identical_sklearn_tree(tmp_path):
+    data = _random_dataset(n_traj=80)
+    tree, _ = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
+    path = tmp_path / "tree.json"
+    tree.save(path)
+    assert "pickle" not in path.read_text()
+    loaded = DistilledTree.load(path)
+
+    assert isinstance(loaded.estimator, DecisionTreeClassifier)
+    assert list(loaded.estimator.feature_names_in_) == tree.used_feature_names
+    assert loaded.to_json() == tree.to_json()
+    assert loaded.n_leaves == tree.n_leaves and loaded.depth == tree.depth
+    x = np.random.default_rng(3).normal(0.5, 0.5, size=(5000, 6))
+    np.testing.assert_array_equal(loaded.predict(x), tree.predict(x))
+    np.testing.assert_array_equal(loaded.predict_proba(x), tree.predict_proba(x))
+    np.testing.assert_array_equal(loaded.apply(x), tree.apply(x))
+    assert (loaded.decision_path(x) != tree.decision_path(x)).nnz == 0
+    names = tree.used_feature_names
+    assert export_text(loaded.estimator, feature_names=names) == export_text(
+        tree.estimator, feature_names=names
+    )
+    # sklearn's own validated predict path works on the rebuilt estimator too.
+    with pytest.warns(UserWarning, match="feature names"):
+        direct = loaded.estimator.predict(x[:, loaded.used_columns])
+    np.testing.assert_array_equal(direct, tree.predict(x))
+
+
+def test_load_rejects_corrupt_json(tmp_path):
+    data = _random_dataset(n_traj=20)
+    tree, _ = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
+    d = tree.to_json()
+    bad = dict(d, threshold=d["threshold"][:-1])
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ArtifactError, match="threshold has shape"):
+        DistilledTree.load(path)
+    path.write_text(json.dumps(dict(d, format="something else")))
+    with pytest.raises(ArtifactError, match="format"):
+        DistilledTree.load(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(ArtifactError, match="not a distilled tree"):
+        DistilledTree.load(path)
+
+
+def test_fit_input_errors():
+    data = _random_dataset(n_traj=10)
+    with pytest.raises(SkillTreeError, match="6 features but 5 feature names"):
+        fit_distilled_tree(data, NAMES6[:5], SKILLS4, DistillConfig())
+    with pytest.raises(SkillTreeError, match="only 3 skill names"):
+        fit_distilled_tree(data, NAMES6, SKILLS4[:3], DistillConfig(dc_threshold=None))
+    one = data.select_trajectories(np.array([0]))
+    with pytest.raises(DatasetError, match="cannot be split"):
+        fit_distilled_tree(one, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
+    _, report = fit_distilled_tree(
+        one, NAMES6, SKILLS4, DistillConfig(dc_threshold=None, heldout_fraction=0.0)
+    )
+    assert report["fidelity"] is None and report["n_heldout_states"] == 0
+
+
+def test_config_rejects_bad_values_in_one_line():
+    assert DistillConfig().max_depth == 6 and DistillConfig().dc_threshold == 2
+    with pytest.raises(SkillTreeError, match="heldout_fraction must be in"):
+        DistillConfig(heldout_fraction=1.0)
+    with pytest.raises(SkillTreeError, match="labels must be most_likely or sampled"):
+        DistillConfig(labels="argmax")
+    with pytest.raises(
+        SkillTreeError, match="max_depth must be >= 1, got 0; min_samples_leaf must be >= 1"
+    ):
+        DistillConfig(max_depth=0, min_samples_leaf=0)
