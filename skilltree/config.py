@@ -139,11 +139,13 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             raise SkillTreeError(f"{where}: expected true/false, got {value!r}")
         return value
     if annotation is int:
-        if isinstance(value, bool) or not float(value).is_integer():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SkillTreeError(f"{where}: expected an integer, got {value!r}")
+        if not float(value).is_integer():
             raise SkillTreeError(f"{where}: expected an integer, got {value!r}")
         return int(value)
     if annotation is float:
-        if isinstance(value, bool):
+        if isinstance(value, bool) or not isinstance(value, int | float):
             raise SkillTreeError(f"{where}: expected a number, got {value!r}")
         return float(value)
     if annotation is str:
