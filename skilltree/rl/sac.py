@@ -1,0 +1,502 @@
+"""Stage 2: discrete SAC with a skill prior, training a soft-decision-tree high-level policy.
+
+Reads top to bottom: `TrainConfig`, the agent (`SkillSAC`: networks, one gradient update),
+checkpoint helpers, evaluation, and `train`, the loop.
+
+- Policy ``pi_h(k|s)``: a `SoftDecisionTree` over normalised states, initialised from the frozen
+  skill prior. Prior and decoder stay frozen; the codebook is a trainable copy (fine-tuned by
+  the policy loss through Q(s, Z[k]) unless ``finetune_codebook=False``).
+- Losses (`skilltree.rl.losses`) use exact expectations over the K skills; alpha is tuned toward
+  the target divergence ``delta`` with KL(pi || prior).
+- Critic (`skilltree.rl.critic`): twin factorised critics Q(s, z) = <phi(s), psi(z)> + b(s).
+  One full update (critics, policy + codebook, alpha, targets; batch 256, D = 13, K = 16,
+  Dz = 10, depth-6 tree, 5 x 256 trunks, torch 1 thread) measured on the shared 2-core dev
+  machine under a load average of ~3: factorised 54 ms, K-headed Q(s) -> R^K 50 ms (but no
+  gradient to the codebook), MLP(cat(s, z)) for all K skills 883 ms. The trunks dominate, so
+  the factorised critic buys codebook fine-tuning for ~8% over the K-headed one. On an idle
+  machine every figure is roughly 2-4x smaller. Lower ``updates_per_step`` or the critic size to
+  trade sample efficiency for wall time.
+- Exact resume: a checkpoint holds networks, optimiser states (tensors in safetensors, the rest
+  JSON), alpha, counters, the replay buffer, every RNG (NumPy Generator states as JSON, the torch
+  RNG as a tensor) and the in-flight rollout (env state via ``get_state``). A run killed after a
+  checkpoint and resumed ends with bitwise the same parameters as an uninterrupted one on CPU.
+
+Artifacts: ``checkpoints/train/`` (the resumable state, replaced atomically) and, at the end,
+``checkpoints/policy_tree.json`` (the trained tree, `SoftDecisionTree.to_json`) and
+``checkpoints/policy_codebook.safetensors`` (the fine-tuned codebook, key ``codebook``); read both
+with `load_trained_policy`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from torch import nn
+
+from skilltree.errors import ArtifactError, SkillTreeError
+from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json
+from skilltree.models.soft_tree import SoftDecisionTree
+from skilltree.rl import losses
+from skilltree.rl.critic import TwinCritic, polyak_update
+from skilltree.rl.replay import Batch, ReplayBuffer
+from skilltree.rl.rollout import (
+    HierarchicalCollector,
+    VectorEnv,
+    run_episodes,
+    summarize,
+    tree_selector,
+)
+from skilltree.runs import MetricsLogger, RunDir, fingerprint
+from skilltree.seeding import (
+    numpy_rng_state,
+    restore_numpy_rng,
+    restore_torch_rng,
+    seed_everything,
+    torch_rng_state,
+)
+
+
+@dataclass
+class TrainConfig:
+    """Stage 2 hyperparameters (defaults: the authors' Kitchen values unless noted)."""
+
+    total_env_steps: int = 400_000
+    """Env steps to train for, summed over envs (paper: 2M for Kitchen; MiniKitchen needs fewer)."""
+    num_envs: int = 8
+    """Envs stepped together by the batched collector."""
+    skill_horizon: int = 10
+    """h, env steps per skill; must match the skill model's horizon."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    policy_lr: float = 3e-4
+    """Adam learning rate of the tree policy (and of the codebook when fine-tuned)."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the twin critics."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of log alpha."""
+    gamma: float = 0.99
+    """Discount per high-level step (h env steps)."""
+    tau: float = 5e-3
+    """Polyak rate of the target critics."""
+    delta: float = 1.5
+    """Target divergence KL(pi || prior) that alpha is tuned toward (Kitchen 1.5)."""
+    alpha_init: float = 1.0
+    """Initial KL weight alpha."""
+    warmup_transitions: int = 512
+    """High-level transitions collected with the prior before the first update."""
+    updates_per_step: float = 1.0
+    """Gradient updates per high-level transition collected (fractions accumulate)."""
+    replay_capacity: int = 1_000_000
+    """Replay buffer capacity in high-level transitions."""
+    critic_hidden: int = 256
+    """Width of the critic's state trunk phi."""
+    critic_layers: int = 5
+    """Hidden layers of the critic's state trunk phi."""
+    critic_embed_dim: int = 64
+    """H, the dimension of the factorised critic's inner product (>= K keeps it expressive)."""
+    critic_code_hidden: int = 64
+    """Width of the critic's code network psi (one hidden layer)."""
+    finetune_codebook: bool = True
+    """Fine-tune the codebook through the policy loss (the decoder stays frozen)."""
+    eval_every: int = 50_000
+    """Evaluate every this many env steps (and at the end)."""
+    eval_episodes: int = 16
+    """Episodes per evaluation, for each of soft (sampled) and hard (most-probable-leaf) routing."""
+    checkpoint_every: int = 50_000
+    """Write the resumable checkpoint every this many env steps (and at the end)."""
+    log_every: int = 2_000
+    """Log averaged update scalars every this many env steps."""
+    seed: int = 0
+    """Seed of network initialisation, rollouts, replay sampling and evaluation."""
+
+
+class SkillModelLike(Protocol):
+    """What Stage 2 needs from the Stage 1 skill model."""
+
+    codebook: torch.Tensor
+    prior: SoftDecisionTree
+
+    def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor: ...
+
+    def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor: ...
+
+
+EnvFactory = Callable[[int, int], VectorEnv]
+"""``env_factory(num_envs, seed) -> VectorEnv`` for the evaluation task."""
+
+
+@contextlib.contextmanager
+def _frozen(params: list[nn.Parameter]) -> Iterator[None]:
+    """Temporarily stop gradients into ``params`` (but not through the ops that use them)."""
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
+class SkillSAC(nn.Module):
+    """The learner: tree policy, frozen prior copy, trainable codebook, twin critics, alpha."""
+
+    def __init__(self, skill_model: SkillModelLike, config: TrainConfig):
+        super().__init__()
+        self.config = config
+        self.normalize_obs = skill_model.normalize_obs
+        # A frozen private copy: nothing Stage 2 does can change the skill model's prior.
+        self.prior = SoftDecisionTree.from_json(skill_model.prior.to_json()).requires_grad_(False)
+        self.policy = SoftDecisionTree.from_json(skill_model.prior.to_json())
+        codebook = skill_model.codebook.detach().clone().float()
+        self.codebook = nn.Parameter(codebook, requires_grad=config.finetune_codebook)
+        num_skills, code_dim = codebook.shape
+        if num_skills != self.prior.n_classes:
+            raise SkillTreeError(f"codebook has {num_skills} codes but the prior predicts "
+                                 f"{self.prior.n_classes} skills")
+        obs_dim = self.prior.in_features
+        self.critic = TwinCritic(obs_dim, code_dim, config.critic_hidden, config.critic_layers,
+                                 config.critic_embed_dim, config.critic_code_hidden)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(config.alpha_init)))
+
+        policy_params = list(self.policy.parameters())
+        if config.finetune_codebook:
+            policy_params.append(self.codebook)
+        # Cached parameter lists and foreach Adam: at these sizes an update is dominated by
+        # per-tensor Python overhead, not by arithmetic.
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+        self.policy_opt = torch.optim.Adam(policy_params, lr=config.policy_lr, foreach=True)
+        self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, foreach=True)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr)
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """The KL weight, detached: only its log is optimised (by `losses.alpha_loss`)."""
+        return self.log_alpha.detach().exp()
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"policy": self.policy_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+
+    def batch_tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """Replay batch -> torch tensors, states normalised as the prior saw them in Stage 1."""
+        t = {name: torch.from_numpy(np.asarray(v)) for name, v in batch._asdict().items()}
+        t["obs"] = self.normalize_obs(t["obs"].float()).detach()
+        t["next_obs"] = self.normalize_obs(t["next_obs"].float()).detach()
+        return t
+
+    @torch.no_grad()
+    def td_target(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The critic target of a tensor batch (see `losses.soft_target`), (B,)."""
+        cfg = self.config
+        q1_next, q2_next = self.critic_target(b["next_obs"], self.codebook.detach())
+        discount = losses.step_discount(cfg.gamma, b["n_steps"], cfg.skill_horizon)
+        return losses.soft_target(b["reward"], b["terminated"], discount,
+                                  self.policy.log_probs(b["next_obs"]),
+                                  self.prior.log_probs(b["next_obs"]),
+                                  torch.minimum(q1_next, q2_next), self.alpha.detach())
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step of critics, then policy (+ codebook), then alpha; Polyak targets."""
+        cfg, b = self.config, self.batch_tensors(batch)
+        alpha = self.alpha.detach()
+        codes = self.codebook.detach()
+
+        # Critics: exact soft target over all K next skills, clipped double-Q.
+        target = self.td_target(b)
+        q1, q2 = self.critic(b["obs"], codes)
+        k = b["skill"].unsqueeze(1)
+        q_taken = (q1.gather(1, k).squeeze(1), q2.gather(1, k).squeeze(1))
+        critic_loss = losses.critic_loss(q_taken, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # Policy (and codebook through psi): the critic is held fixed but differentiable.
+        log_pi = self.policy.log_probs(b["obs"])
+        with torch.no_grad():
+            log_prior = self.prior.log_probs(b["obs"])
+        with _frozen(self._critic_params):
+            q1_pi, q2_pi = self.critic(b["obs"], self.codebook)
+            policy_loss = losses.policy_loss(log_pi, log_prior, torch.minimum(q1_pi, q2_pi), alpha)
+            self.policy_opt.zero_grad(set_to_none=True)
+            policy_loss.backward()
+        self.policy_opt.step()
+
+        # Alpha toward the target divergence.
+        kl = losses.kl_to_prior(log_pi.detach(), log_prior)
+        alpha_loss = losses.alpha_loss(self.log_alpha, kl, cfg.delta)
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+
+        polyak_update(self._target_params, self._critic_params, cfg.tau)
+        return {
+            "losses/critic": float(critic_loss.detach()),
+            "losses/policy": float(policy_loss.detach()),
+            "losses/alpha": float(alpha_loss.detach()),
+            "charts/alpha": float(alpha),
+            "charts/kl": float(kl.mean()),
+            "charts/entropy": float(losses.entropy(log_pi.detach()).mean()),
+            "charts/q_taken": float(q_taken[0].detach().mean()),
+            "charts/q_policy": float((log_pi.detach().exp() * q1_pi.detach()).sum(1).mean()),
+            "charts/target": float(target.mean()),
+        }
+
+    # -- persistence ----------------------------------------------------------------------------
+    def network_tensors(self) -> dict[str, torch.Tensor]:
+        out = {f"policy.{k}": v for k, v in self.policy.state_dict().items()}
+        out |= {f"critic.{k}": v for k, v in self.critic.state_dict().items()}
+        out |= {f"critic_target.{k}": v for k, v in self.critic_target.state_dict().items()}
+        out["codebook"] = self.codebook.detach()
+        out["log_alpha"] = self.log_alpha.detach()
+        return out
+
+    @torch.no_grad()
+    def load_network_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        for prefix, module in (("policy", self.policy), ("critic", self.critic),
+                               ("critic_target", self.critic_target)):
+            sd = {k[len(prefix) + 1:]: v for k, v in tensors.items()
+                  if k.startswith(prefix + ".")}
+            module.load_state_dict(sd)
+        self.codebook.copy_(tensors["codebook"])
+        self.log_alpha.copy_(tensors["log_alpha"])
+
+
+# -- optimiser state, pickle-free ---------------------------------------------------------------
+def optimizer_to_flat(name: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor],
+                                                                       dict[str, Any]]:
+    """Split ``opt.state_dict()`` into safetensors-ready tensors and a JSON remainder."""
+    sd = opt.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    rest: dict[str, Any] = {"param_groups": sd["param_groups"], "state": {}}
+    for pid, st in sd["state"].items():
+        rest["state"][str(pid)] = {}
+        for key, value in st.items():
+            if isinstance(value, torch.Tensor):
+                tensors[f"{name}.{pid}.{key}"] = value
+            else:
+                rest["state"][str(pid)][key] = value
+    return tensors, rest
+
+
+def optimizer_from_flat(name: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
+                        rest: dict[str, Any]) -> None:
+    state: dict[int, dict[str, Any]] = {int(pid): dict(st) for pid, st in rest["state"].items()}
+    for key, value in tensors.items():
+        prefix, pid, field = key.split(".", 2)
+        if prefix == name:
+            state.setdefault(int(pid), {})[field] = value
+    groups = [dict(g, betas=tuple(g["betas"])) if "betas" in g else g
+              for g in rest["param_groups"]]
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+# -- evaluation ---------------------------------------------------------------------------------
+def evaluate(agent: SkillSAC, skill_model: SkillModelLike, env: VectorEnv, episodes: int,
+             seed: int, horizon: int) -> dict[str, dict[str, float]]:
+    """ACS and per-subtask success of the current policy with soft and hard routing.
+
+    Both use the same start states (``seed``) and their own sampling Generator, so evaluating
+    never perturbs the training streams.
+    """
+    names = getattr(env, "subtasks", None)
+    out = {}
+    for routing in ("sample", "hard"):
+        rng = np.random.default_rng(seed)
+        select = tree_selector(agent.policy, agent.normalize_obs, routing, rng=rng)
+        eps = run_episodes(env, skill_model.decode, agent.codebook.detach(), select, episodes,
+                           horizon, seed=seed)
+        out["soft" if routing == "sample" else "hard"] = summarize(eps, names)
+    return out
+
+
+# -- artifacts ----------------------------------------------------------------------------------
+def policy_paths(run_dir: RunDir) -> tuple[Path, Path]:
+    return (run_dir.checkpoints / "policy_tree.json",
+            run_dir.checkpoints / "policy_codebook.safetensors")
+
+
+def load_trained_policy(run_dir: RunDir) -> tuple[SoftDecisionTree, torch.Tensor]:
+    """The trained tree and fine-tuned codebook (K, Dz) written at the end of `train`."""
+    tree_path, codebook_path = policy_paths(run_dir)
+    tree = SoftDecisionTree.from_json(read_json(tree_path))
+    return tree, load_tensors(codebook_path)["codebook"]
+
+
+# -- training loop ------------------------------------------------------------------------------
+def _save_checkpoint(path: Path, agent: SkillSAC, replay: ReplayBuffer,
+                     collector: HierarchicalCollector, action_rng: np.random.Generator,
+                     counters: dict[str, Any], config_fp: str) -> None:
+    with atomic_dir(path) as tmp:
+        tensors = {f"net.{k}": v for k, v in agent.network_tensors().items()}
+        opt_json = {}
+        for name, opt in agent.optimizers().items():
+            t, rest = optimizer_to_flat(name, opt)
+            tensors |= {f"opt.{k}": v for k, v in t.items()}
+            opt_json[name] = rest
+        tensors["torch_rng"] = torch_rng_state()
+        save_tensors(tmp / "state.safetensors", tensors)
+        replay.save(tmp)
+        arrays, collector_meta = collector.state()
+        save_tensors(tmp / "collector.safetensors", arrays)
+        write_json(tmp / "state.json", {
+            "config_fingerprint": config_fp, "counters": counters, "optimizers": opt_json,
+            "action_rng": numpy_rng_state(action_rng), "collector": collector_meta,
+        })
+
+
+def _load_checkpoint(path: Path, agent: SkillSAC, collector: HierarchicalCollector,
+                     config_fp: str) -> tuple[ReplayBuffer, np.random.Generator, dict[str, Any]]:
+    meta = read_json(path / "state.json")
+    if meta["config_fingerprint"] != config_fp:
+        raise ArtifactError(f"{path}: checkpoint was written under another train configuration "
+                            f"(fingerprint {meta['config_fingerprint']} != {config_fp}); "
+                            f"start without --resume or use another run directory")
+    tensors = load_tensors(path / "state.safetensors")
+    agent.load_network_tensors({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+    opt_tensors = {k[4:]: v for k, v in tensors.items() if k.startswith("opt.")}
+    for name, opt in agent.optimizers().items():
+        optimizer_from_flat(name, opt, opt_tensors, meta["optimizers"][name])
+    restore_torch_rng(tensors["torch_rng"])
+    collector.load_state(load_tensors(path / "collector.safetensors", as_numpy=True),
+                         meta["collector"])
+    return ReplayBuffer.load(path), restore_numpy_rng(meta["action_rng"]), meta["counters"]
+
+
+def _resume_fingerprint(config: TrainConfig) -> str:
+    """Fingerprint of what a resumed run must share; the budget may be extended on resume."""
+    d = asdict(config)
+    d.pop("total_env_steps")
+    return fingerprint(d)
+
+
+def train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFactory,
+          run_dir: RunDir | str | Path, resume: bool = False, progress: bool = True
+          ) -> dict[str, Any]:
+    """Train the tree policy; return counters, the final evaluation and the artifact paths.
+
+    ``env_factory(num_envs, seed)`` builds the batched task env (called twice: training and
+    evaluation envs). ``resume=True`` continues from ``checkpoints/train`` if present.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    run_dir = run_dir if isinstance(run_dir, RunDir) else RunDir(run_dir)
+    run_dir.create()
+    ckpt_path = run_dir.checkpoints / "train"
+    model_horizon = getattr(skill_model, "horizon", None)
+    if model_horizon is None:  # `SkillModel` keeps it in its config
+        model_horizon = getattr(getattr(skill_model, "config", None), "horizon", None)
+    if model_horizon is not None and int(model_horizon) != config.skill_horizon:
+        raise SkillTreeError(f"train.skill_horizon={config.skill_horizon} but the skill model "
+                             f"was trained with horizon {model_horizon}")
+    if isinstance(skill_model, nn.Module):
+        skill_model.eval()  # the decoder runs in inference mode (BatchNorm running stats)
+
+    seed_everything(config.seed)
+    agent = SkillSAC(skill_model, config)
+    env = env_factory(config.num_envs, config.seed)
+    eval_env = env_factory(config.num_envs, config.seed + 1_000_003)
+    collector = HierarchicalCollector(env, skill_model.decode, config.skill_horizon,
+                                      seed=config.seed + 1)
+    replay = ReplayBuffer(config.replay_capacity, agent.prior.in_features, seed=config.seed + 2)
+    action_rng = np.random.default_rng(config.seed + 3)
+    counters: dict[str, Any] = {"env_steps": 0, "transitions": 0, "updates": 0,
+                                "update_credit": 0.0, "next_eval": config.eval_every,
+                                "next_checkpoint": config.checkpoint_every,
+                                "next_log": config.log_every, "metric_sums": {},
+                                "metric_count": 0}
+    config_fp = _resume_fingerprint(config)
+    logger = MetricsLogger(run_dir, "train")
+    if resume and (ckpt_path / "state.json").exists():
+        replay, action_rng, counters = _load_checkpoint(ckpt_path, agent, collector, config_fp)
+        logger.truncate_after(counters["env_steps"])
+    else:
+        logger.truncate_after(-1)  # a fresh run replaces this stage's old rows
+        collector.reset()
+
+    def select_prior(obs: np.ndarray) -> np.ndarray:
+        return tree_selector(agent.prior, agent.normalize_obs, "sample", action_rng)(obs)
+
+    def select_policy(obs: np.ndarray) -> np.ndarray:
+        return tree_selector(agent.policy, agent.normalize_obs, "sample", action_rng)(obs)
+
+    eval_seed = config.seed + 7_919
+    recent_acs: list[int] = []
+    final: dict[str, dict[str, float]] | None = None
+    start = time.time()
+    columns = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("{task.fields[info]}"))
+    with logger, Progress(*columns, disable=not progress, transient=False) as bar:
+        task = bar.add_task("train", total=config.total_env_steps,
+                            completed=counters["env_steps"], info="")
+        while counters["env_steps"] < config.total_env_steps:
+            warm = counters["transitions"] < config.warmup_transitions
+            batch, episodes = collector.step(select_prior if warm else select_policy,
+                                             agent.codebook.detach())
+            replay.add(*batch)
+            counters["env_steps"] += int(batch.n_steps.sum())
+            counters["transitions"] += len(batch.skill)
+            step = counters["env_steps"]
+            for ep in episodes:
+                recent_acs = (recent_acs + [ep.num_completed])[-20:]
+                logger.log(step, {"acs": ep.num_completed, "return": ep.episode_return,
+                                  "length": ep.length}, prefix="episode/")
+
+            if not warm:  # transitions collected by the policy each earn updates_per_step
+                counters["update_credit"] += len(batch.skill) * config.updates_per_step
+                n_updates = int(counters["update_credit"])
+                counters["update_credit"] -= n_updates
+                sums = counters["metric_sums"]  # in the checkpoint, so logs resume exactly
+                for _ in range(n_updates):
+                    for key, value in agent.update(replay.sample(config.batch_size)).items():
+                        sums[key] = sums.get(key, 0.0) + value
+                counters["metric_count"] += n_updates
+                counters["updates"] += n_updates
+
+            finished = step >= config.total_env_steps
+            if step >= counters["next_log"] or finished:
+                if counters["metric_count"]:
+                    count = counters["metric_count"]
+                    logger.log(step, {k: v / count for k, v in counters["metric_sums"].items()})
+                logger.log(step, {"charts/transitions": counters["transitions"],
+                                  "charts/updates": counters["updates"],
+                                  "charts/env_steps_per_s": step / max(time.time() - start, 1e-9)})
+                counters["metric_sums"], counters["metric_count"] = {}, 0
+                counters["next_log"] = (step // config.log_every + 1) * config.log_every
+            if step >= counters["next_eval"] or finished:
+                result = evaluate(agent, skill_model, eval_env, config.eval_episodes, eval_seed,
+                                  config.skill_horizon)
+                for routing, scalars in result.items():
+                    logger.log(step, scalars, prefix=f"eval_{routing}/")
+                final = result if finished else None
+                counters["next_eval"] = (step // config.eval_every + 1) * config.eval_every
+            if step >= counters["next_checkpoint"] or finished:
+                counters["next_checkpoint"] = ((step // config.checkpoint_every + 1)
+                                               * config.checkpoint_every)
+                _save_checkpoint(ckpt_path, agent, replay, collector, action_rng, counters,
+                                 config_fp)
+            info = f"alpha {float(agent.alpha):.3g}"
+            if recent_acs:
+                info += f"  acs(last {len(recent_acs)}) {np.mean(recent_acs):.2f}"
+            bar.update(task, completed=min(step, config.total_env_steps), info=info)
+
+    if final is None:  # resumed an already finished run: nothing was evaluated above
+        final = evaluate(agent, skill_model, eval_env, config.eval_episodes, eval_seed,
+                         config.skill_horizon)
+    tree_path, codebook_path = policy_paths(run_dir)
+    write_json(tree_path, agent.policy.to_json())
+    save_tensors(codebook_path, {"codebook": agent.codebook.detach()})
+    return {"env_steps": counters["env_steps"], "transitions": counters["transitions"],
+            "updates": counters["updates"], "alpha": float(agent.alpha), "eval": final,
+            "policy_tree": str(tree_path), "policy_codebook": str(codebook_path),
+            "wall_time_s": time.time() - start}
