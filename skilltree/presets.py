@@ -66,13 +66,15 @@ ALIASES = {"minikitchen": "minikitchen-mkbl"}
 # Work per stage for each named budget. Keys mirror `Config` sections.
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {
-        "collect": {"episodes": 40},
-        "pretrain": {"steps": 60, "batch_size": 64, "eval_every": 30, "checkpoint_every": 30},
-        "train": {"total_env_steps": 6000, "warmup_transitions": 64, "batch_size": 64,
-                  "eval_every": 3000, "eval_episodes": 4, "checkpoint_every": 3000},
-        "distill": {"episodes": 24},
-        "evaluate": {"episodes": 8},
-        "explain": {"episodes_per_skill": 2},
+        "collect": {"episodes": 12},
+        "pretrain": {"steps": 20, "batch_size": 32, "val_windows": 256, "eval_every": 10,
+                     "checkpoint_every": 10, "log_every": 10},
+        "train": {"total_env_steps": 1600, "num_envs": 4, "warmup_transitions": 32,
+                  "batch_size": 32, "eval_every": 800, "eval_episodes": 4,
+                  "checkpoint_every": 800, "log_every": 400},
+        "distill": {"episodes": 8},
+        "evaluate": {"episodes": 4, "num_envs": 4},
+        "explain": {"episodes_per_skill": 1, "label_windows": 500},
     },
     "default": {},
 }

@@ -43,8 +43,15 @@ class FactorisedCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
         """Q for every (state, code) pair: obs (B, D), codes (K, Dz) -> (B, K)."""
-        h = self.phi(obs)
-        return h[:, : self.embed_dim] @ self.psi(codes).T + h[:, self.embed_dim :]
+        return self.combine(self.phi(obs), codes)
+
+    def combine(self, trunk: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
+        """Q from a precomputed trunk output phi(obs) (B, H + 1) and codes (K, Dz).
+
+        The policy loss needs dQ/dZ only, which flows through psi alone: evaluating the trunk
+        without gradient and combining here skips the trunk's backward pass.
+        """
+        return trunk[:, : self.embed_dim] @ self.psi(codes).T + trunk[:, self.embed_dim :]
 
 
 class TwinCritic(nn.Module):

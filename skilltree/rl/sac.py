@@ -225,8 +225,13 @@ class SkillSAC(nn.Module):
         log_pi = self.policy.log_probs(b["obs"])
         with torch.no_grad():
             log_prior = self.prior.log_probs(b["obs"])
+        # The trunks phi(s) do not depend on the policy or the codebook: evaluate them without
+        # gradient and let dQ/dZ flow through the code networks psi only.
+        with torch.no_grad():
+            trunk1, trunk2 = self.critic.q1.phi(b["obs"]), self.critic.q2.phi(b["obs"])
         with _frozen(self._critic_params):
-            q1_pi, q2_pi = self.critic(b["obs"], self.codebook)
+            q1_pi = self.critic.q1.combine(trunk1, self.codebook)
+            q2_pi = self.critic.q2.combine(trunk2, self.codebook)
             policy_loss = losses.policy_loss(log_pi, log_prior, torch.minimum(q1_pi, q2_pi), alpha)
             self.policy_opt.zero_grad(set_to_none=True)
             policy_loss.backward()

@@ -1,0 +1,83 @@
+"""End to end: `skilltree run` at the tiny budget, stage-level resume, and stale-artifact refusal."""
+
+import json
+
+import pytest
+
+from skilltree.cli import main
+from skilltree.config import apply_overrides, build_config
+from skilltree.errors import ArtifactError
+from skilltree.pipeline import run_train
+
+EXPECTED = [
+    "config.json", "dataset.json", "metrics.csv", "pretrain.json", "train.json", "distill.json",
+    "results.json", "results.md", "explain.json",
+    "checkpoints/skill_model.safetensors", "checkpoints/skill_model.json",
+    "checkpoints/policy_tree.json", "checkpoints/policy_codebook.safetensors",
+    "checkpoints/distilled_D.json", "checkpoints/distilled_DCD.json",
+    "figures/tree_distilled_DCD.png", "figures/tree_distilled_DCD.svg",
+    "figures/tree_distilled_DCD.txt", "figures/skill_subtask_matrix.png",
+    "figures/skill_timeline.png", "figures/decision_paths.txt",
+]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MINARI_DATASETS_PATH", str(root / "datasets"))
+    args = ["run", "--budget", "tiny", "--runs-root", str(root / "runs"), "--no-progress"]
+    assert main(args) == 0
+    yield root, args, root / "runs" / "minikitchen-mkbl-seed0-tiny"
+    mp.undo()
+
+
+def test_tiny_run_produces_every_artifact(tiny_run):
+    _, _, run = tiny_run
+    missing = [name for name in EXPECTED if not (run / name).exists()]
+    assert not missing, missing
+    assert (run / "tb").is_dir()
+
+
+def test_results_table_is_well_formed(tiny_run):
+    _, _, run = tiny_run
+    results = json.loads((run / "results.json").read_text())
+    names = [r["name"] for r in results["rows"]]
+    assert names[1:4] == ["SkillTree", "SkillTree (greedy)", "SkillTree (hard)"]
+    assert names[-2:] == ["SkillTree D", "SkillTree DC+D"]
+    for row in results["rows"]:
+        assert 0.0 <= row["acs_mean"] <= 4.0 and row["acs_std"] >= 0.0
+        assert row["episodes"] == 4
+        assert set(row["success"]) == set(results["tasks"])
+    table = (run / "results.md").read_text().splitlines()
+    header = next(line for line in table if line.startswith("| Method"))
+    assert header.count("|") == len(results["tasks"]) + 5
+    body = [line for line in table if line.startswith("| SkillTree")]
+    assert len(body) == 5 and all(line.count("|") == header.count("|") for line in body)
+    assert "±" in body[0]
+
+
+def test_second_run_skips_finished_stages(tiny_run, capsys):
+    root, args, run = tiny_run
+    before = {p: p.stat().st_mtime_ns for p in run.glob("checkpoints/*.json")}
+    capsys.readouterr()
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.count("skipped") == 6
+    assert before == {p: p.stat().st_mtime_ns for p in run.glob("checkpoints/*.json")}
+
+
+def test_stage_refuses_artifacts_of_another_configuration(tiny_run):
+    root, _, _ = tiny_run
+    cfg = build_config("minikitchen-mkbl", "tiny")
+    cfg = apply_overrides(cfg, {"runs_root": str(root / "runs"), "progress": False,
+                                "pretrain": {"latent_dim": 6}})
+    with pytest.raises(ArtifactError, match="different configuration"):
+        run_train(cfg)
+
+
+def test_stage_refuses_missing_input(tmp_path):
+    cfg = apply_overrides(build_config("minikitchen-mkbl", "tiny"),
+                          {"runs_root": str(tmp_path), "progress": False})
+    with pytest.raises(ArtifactError, match="has not finished"):
+        run_train(cfg)
