@@ -24,7 +24,10 @@ COMMANDS: dict[str, str] = {
     "evaluate": "Evaluate SkillTree, D and DC+D like the paper's Table 1 (ACS, success, leaves).",
     "explain": "Draw the tree, the skill x subtask matrix, a skill timeline and decision paths.",
     "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",
+    "sweep": "Methods x seeds x environments in parallel (local pool or Ray); Table 1 and curves.",
 }
+STANDALONE = {"sweep"}
+"""Commands that take their own configuration rather than one run's `Config`."""
 
 
 FLAG_ALIASES: dict[str, dict[str, str]] = {
@@ -90,6 +93,24 @@ def _handler(command: str) -> Callable:
     return getattr(pipeline, f"run_{command}")
 
 
+def _sweep(args: Sequence[str]) -> int:
+    import tyro
+
+    from skilltree.sweep import SweepConfig, run_sweep
+
+    try:
+        sweep = tyro.cli(SweepConfig, args=list(args), prog="skilltree sweep",
+                         description=COMMANDS["sweep"])
+        report = run_sweep(sweep)
+    except SkillTreeError as exc:
+        console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    except KeyboardInterrupt:
+        console.print("interrupted: rerun the same sweep to continue (finished cells are kept)")
+        return 130
+    return 1 if report["counts"]["failed"] else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -100,6 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command not in COMMANDS:
         console.print(f"error: unknown command '{command}'\n\n{_usage()}", markup=False)
         return 2
+    if command == "sweep":
+        return _sweep(rest)
     try:
         config = parse_config(command, rest)
         _handler(command)(config)

@@ -7,7 +7,7 @@ import h5py
 import numpy as np
 import pytest
 
-from skilltree.cli import COMMANDS, main
+from skilltree.cli import COMMANDS, STANDALONE, main
 from skilltree.data.minari_io import load_dataset
 
 
@@ -18,7 +18,7 @@ def test_top_level_help_lists_commands(capsys):
         assert name in out
 
 
-@pytest.mark.parametrize("command", list(COMMANDS))
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c not in STANDALONE])
 def test_every_command_has_real_help(command, capsys):
     with pytest.raises(SystemExit) as exc:
         main([command, "--help"])
@@ -27,6 +27,14 @@ def test_every_command_has_real_help(command, capsys):
     assert f"skilltree {command}" in out
     assert "--train.delta" in out and "Target divergence" in out  # field docstrings shown
     assert "--env" in out and "--resume" in out
+
+
+def test_sweep_help_shows_its_own_options(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "skilltree sweep" in out and "--seeds" in out and "--backend" in out
 
 
 def test_unknown_command_fails(capsys):
