@@ -1,0 +1,350 @@
+"""The discrete skill model of Stage 1: window encoder, VQ codebook, closed-loop decoder, prior.
+
+- Encoder q(s_{t:t+h}, a_{t:t+h}) -> z_e in R^D over the h steps cat(s_t, a_t) of a window:
+  a flat MLP by default, or the authors' LSTM (the MLP measured better per step and per second
+  in the closed-loop check).
+- Codebook of K codes in R^D, nearest-code quantisation, straight-through gradient.
+- Decoder = low-level policy pi_l(a_t | s_t, z): an MLP applied at EVERY step to cat(s_t, z)
+  (closed loop), with a tanh output, in training and in execution alike (the authors' code
+  trained without tanh and executed with it).
+- Skill prior p(k | s_t): a soft decision tree over the window's first state, trained by cross
+  entropy to the encoder's (detached) index.
+
+Observations are standardised with the dataset's mean and std, stored as buffers so every later
+stage (RL, distillation) applies exactly the same transform through `normalize_obs`. The prior
+and the decoder see normalised states; `decode` and the other public methods take RAW states.
+
+Files: `save(prefix)` writes `<prefix>.safetensors` (weights and normalisation buffers) and
+`<prefix>.json` (the config); `SkillModel.load(prefix)` rebuilds it. Nothing is pickled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from skilltree.errors import ArtifactError
+from skilltree.io import load_tensors, read_json, save_tensors, write_json
+from skilltree.models import vq
+from skilltree.models.soft_tree import SoftDecisionTree
+
+_FORMAT = "skilltree.skill_model"
+_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SkillModelConfig:
+    """Architecture of the skill model; `obs_dim`/`act_dim` come from the dataset."""
+
+    obs_dim: int = 0
+    """Observation dimension (0 = not set yet; `pretrain` fills it from the data)."""
+    act_dim: int = 0
+    """Action dimension (0 = not set yet; `pretrain` fills it from the data)."""
+    num_skills: int = 16
+    """K, the codebook size (paper: 16 for Kitchen and Office, 8 for CALVIN)."""
+    latent_dim: int = 10
+    """D, the dimension of a skill embedding (paper: 10)."""
+    horizon: int = 10
+    """h, actions per skill window and env steps per skill in execution (paper: 10)."""
+    encoder: Literal["lstm", "mlp"] = "mlp"
+    """Window encoder: a flat 'mlp' over the h steps (default: measured better and ~4x cheaper
+    on MiniKitchen) or 'lstm' (authors' code: Linear, one LSTM layer, then 2 Linear)."""
+    encoder_hidden: int = 128
+    """Width of the encoder (LSTM hidden size / MLP width)."""
+    decoder_hidden: int = 128
+    """Width of each decoder hidden layer (authors' code: 128)."""
+    decoder_layers: int = 5
+    """Number of decoder hidden layers (authors' code: 5)."""
+    decoder_norm: Literal["layer", "batch", "none"] = "layer"
+    """Normalisation in the decoder. 'layer' (default) acts the same on a batch of 1 env and of
+    1280 training rows; 'batch' (the authors' BatchNorm) differs between train and eval mode."""
+    prior_depth: int = 6
+    """Depth of the soft-decision-tree skill prior (paper: 6, i.e. 64 leaves)."""
+    beta: float = 0.25
+    """Weight of the commitment loss (paper: 0.25)."""
+    norm_eps: float = 1e-4
+    """A feature whose dataset std is below this is treated as constant: centred, divided by 1
+    (dividing by a near-zero std would blow up any state that differs from the data)."""
+    feature_names: tuple[str, ...] | None = None
+    """Names of the observation features (used by the prior's explanations)."""
+
+    @classmethod
+    def preset(cls, env_family: str, **overrides: Any) -> SkillModelConfig:
+        """The paper's per-environment defaults (`SKILL_MODEL_PRESETS`), with overrides."""
+        if env_family not in SKILL_MODEL_PRESETS:
+            valid = ", ".join(sorted(SKILL_MODEL_PRESETS))
+            raise ValueError(f"no skill-model preset for {env_family!r}; valid: {valid}")
+        return cls(**{**SKILL_MODEL_PRESETS[env_family], **overrides})
+
+    def validate(self) -> SkillModelConfig:
+        if self.obs_dim < 1 or self.act_dim < 1:
+            raise ValueError(
+                f"obs_dim and act_dim must be set (got {self.obs_dim}, {self.act_dim})"
+            )
+        if self.num_skills < 2 or self.latent_dim < 1 or self.horizon < 1:
+            raise ValueError("num_skills must be >= 2, latent_dim and horizon >= 1")
+        if self.feature_names is not None and len(self.feature_names) != self.obs_dim:
+            raise ValueError(
+                f"feature_names has {len(self.feature_names)} names, obs_dim is {self.obs_dim}"
+            )
+        return self
+
+
+SKILL_MODEL_PRESETS: dict[str, dict[str, Any]] = {
+    "minikitchen": {"num_skills": 16, "latent_dim": 10, "horizon": 10},
+    "kitchen": {"num_skills": 16, "latent_dim": 10, "horizon": 10},
+    "office": {"num_skills": 16, "latent_dim": 10, "horizon": 10},
+    "calvin": {"num_skills": 8, "latent_dim": 10, "horizon": 10},
+}
+"""Paper values per environment family (K = 16 Kitchen/Office, 8 CALVIN; D = 10, h = 10)."""
+
+
+class SkillLosses(NamedTuple):
+    """One batch's Stage-1 losses and the quantities the training loop logs."""
+
+    total: torch.Tensor
+    """recon + codebook + beta * commitment + prior_ce (the prior's term reaches only the prior)."""
+    recon: torch.Tensor
+    """Mean squared action error of the decoder over all h steps of the window."""
+    codebook: torch.Tensor
+    commitment: torch.Tensor
+    """Unweighted commitment term (`total` multiplies it by beta)."""
+    prior_ce: torch.Tensor
+    prior_acc: torch.Tensor
+    """Fraction of windows whose prior argmax equals the encoder's index."""
+    z_e: torch.Tensor
+    """(B, D) encoder outputs (for dead-code revival)."""
+    indices: torch.Tensor
+    """(B,) long code indices."""
+
+
+def _decoder_norm(kind: str, width: int) -> nn.Module:
+    if kind == "layer":
+        return nn.LayerNorm(width)
+    if kind == "batch":
+        return nn.BatchNorm1d(width)
+    if kind == "none":
+        return nn.Identity()
+    raise ValueError(f"decoder_norm must be 'layer', 'batch' or 'none', got {kind!r}")
+
+
+class _LSTMEncoder(nn.Module):
+    """Per-step Linear, one LSTM layer, then Linear-LeakyReLU-Linear on the last step's output."""
+
+    def __init__(self, in_dim: int, hidden: int, out_dim: int):
+        super().__init__()
+        self.embed = nn.Linear(in_dim, hidden)
+        self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
+        self.head = nn.Sequential(
+            nn.Linear(hidden, hidden), nn.LeakyReLU(0.2), nn.Linear(hidden, out_dim)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out, _ = self.lstm(self.embed(x))
+        return self.head(out[:, -1])
+
+
+class _MLPEncoder(nn.Module):
+    """The whole window flattened into a 2-hidden-layer MLP (needs a fixed window length)."""
+
+    def __init__(self, in_dim: int, horizon: int, hidden: int, out_dim: int):
+        super().__init__()
+        self.horizon = horizon
+        self.net = nn.Sequential(
+            nn.Linear(in_dim * horizon, hidden),
+            nn.LeakyReLU(0.2),
+            nn.Linear(hidden, hidden),
+            nn.LeakyReLU(0.2),
+            nn.Linear(hidden, out_dim),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[1] != self.horizon:
+            raise ValueError(
+                f"the MLP encoder needs windows of {self.horizon} steps, got {x.shape[1]}"
+            )
+        return self.net(x.reshape(x.shape[0], -1))
+
+
+class SkillModel(nn.Module):
+    """VQ skill model. Public API used by later stages (all inputs are RAW observations):
+
+    `codebook` (K, D) parameter; `prior` (SoftDecisionTree over NORMALISED observations);
+    `normalize_obs`; `decode(obs, z) -> action in [-1, 1]`; `encode`, `quantize`, `skill_index`;
+    `prior_log_probs(obs)`; `save` / `load`.
+    """
+
+    def __init__(self, config: SkillModelConfig):
+        super().__init__()
+        self.config = config.validate()
+        c = config
+        self.register_buffer("obs_mean", torch.zeros(c.obs_dim))
+        self.register_buffer("obs_std", torch.ones(c.obs_dim))
+        step_dim = c.obs_dim + c.act_dim
+        if c.encoder == "lstm":
+            self.encoder: nn.Module = _LSTMEncoder(step_dim, c.encoder_hidden, c.latent_dim)
+        elif c.encoder == "mlp":
+            self.encoder = _MLPEncoder(step_dim, c.horizon, c.encoder_hidden, c.latent_dim)
+        else:
+            raise ValueError(f"encoder must be 'lstm' or 'mlp', got {c.encoder!r}")
+        # Small uniform init as in the VQ-VAE reference code; `pretrain` re-initialises the codes
+        # from encoder outputs of the first batch, so this only matters for untrained models.
+        self.codebook = nn.Parameter(
+            torch.empty(c.num_skills, c.latent_dim).uniform_(
+                -1.0 / c.num_skills, 1.0 / c.num_skills
+            )
+        )
+        layers: list[nn.Module] = []
+        width = c.obs_dim + c.latent_dim
+        for _ in range(c.decoder_layers):
+            layers += [
+                nn.Linear(width, c.decoder_hidden),
+                _decoder_norm(c.decoder_norm, c.decoder_hidden),
+                nn.LeakyReLU(0.2),
+            ]
+            width = c.decoder_hidden
+        layers.append(nn.Linear(width, c.act_dim))
+        self.decoder = nn.Sequential(*layers)
+        self.prior = SoftDecisionTree(
+            c.obs_dim, c.num_skills, depth=c.prior_depth, feature_names=c.feature_names
+        )
+
+    # -- normalisation --------------------------------------------------------------------------
+    @torch.no_grad()
+    def set_normalization(self, observations: np.ndarray | torch.Tensor) -> SkillModel:
+        """Set the observation mean/std from (N, obs_dim) dataset states (float64 statistics)."""
+        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float64)
+        if obs.dim() != 2 or obs.shape[1] != self.config.obs_dim:
+            raise ValueError(
+                f"expected (N, {self.config.obs_dim}) observations, got {tuple(obs.shape)}"
+            )
+        mean, std = obs.mean(0), obs.std(0, unbiased=False)
+        std = torch.where(std < self.config.norm_eps, torch.ones_like(std), std)
+        self.obs_mean.copy_(mean.float())
+        self.obs_std.copy_(std.float())
+        return self
+
+    def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        """(obs - mean) / std with the dataset statistics; any leading shape, last dim obs_dim."""
+        obs = torch.as_tensor(obs, dtype=self.obs_mean.dtype)
+        if obs.shape[-1] != self.config.obs_dim:
+            raise ValueError(
+                f"observation last dim {obs.shape[-1]} != obs_dim {self.config.obs_dim}"
+            )
+        return (obs - self.obs_mean) / self.obs_std
+
+    # -- the VQ-VAE pieces ----------------------------------------------------------------------
+    def encode(self, obs_win: torch.Tensor, act_win: torch.Tensor) -> torch.Tensor:
+        """z_e (B, D) from (B, >= h', obs_dim) raw states and (B, h', act_dim) actions.
+
+        Only the first h' states are used (the state after the last action is not an input).
+        Actions are clipped to [-1, 1], the range environments execute.
+        """
+        act_win = torch.as_tensor(act_win, dtype=self.obs_mean.dtype).clamp(-1.0, 1.0)
+        steps = act_win.shape[1]
+        obs = self.normalize_obs(obs_win)[:, :steps]
+        if obs.shape[1] != steps:
+            raise ValueError(f"need at least {steps} states per window, got {obs.shape[1]}")
+        return self.encoder(torch.cat([obs, act_win], dim=-1))
+
+    def quantize(self, z_e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(z_q with straight-through gradient to z_e, (B,) long code index)."""
+        idx = vq.nearest_code(z_e, self.codebook)
+        return vq.straight_through(z_e, self.codebook[idx]), idx
+
+    @torch.no_grad()
+    def skill_index(self, obs_win: torch.Tensor, act_win: torch.Tensor) -> torch.Tensor:
+        """(B,) long index of the nearest code to each window's encoding."""
+        return vq.nearest_code(self.encode(obs_win, act_win), self.codebook)
+
+    def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """pi_l(s, z): (N, act_dim) actions in [-1, 1] from (N, obs_dim) raw states, (N, D) z."""
+        x = torch.cat(
+            [self.normalize_obs(obs_raw), torch.as_tensor(z, dtype=self.obs_mean.dtype)], -1
+        )
+        return torch.tanh(self.decoder(x))
+
+    def prior_log_probs(self, obs_raw: torch.Tensor) -> torch.Tensor:
+        """log p(k | s), (N, K), from raw states (normalised here, as the prior expects)."""
+        return self.prior.log_probs(self.normalize_obs(obs_raw))
+
+    # -- training objective ---------------------------------------------------------------------
+    def compute_losses(
+        self,
+        obs_win: torch.Tensor,
+        act_win: torch.Tensor,
+        decoder_steps: torch.Tensor | None = None,
+    ) -> SkillLosses:
+        """Stage-1 losses on a batch of windows, (B, h+1, obs_dim) states and (B, h, act_dim).
+
+        `decoder_steps` (B, m) long, optional: score the decoder on these m steps of each window
+        instead of all h (an unbiased estimate of the same mean action error; consecutive steps
+        of a window are nearly redundant, so more windows with fewer steps each learn more per
+        unit of compute).
+
+        Action targets are clipped to the tanh range [-1, 1] (environments clip actions anyway).
+        The prior's input is a data state and its target a detached index, so its cross entropy
+        has no path into the encoder or the codebook.
+        """
+        obs_win = torch.as_tensor(obs_win, dtype=self.obs_mean.dtype)
+        act_win = torch.as_tensor(act_win, dtype=self.obs_mean.dtype)
+        b, h, _ = act_win.shape
+        z_e = self.encode(obs_win, act_win)
+        z_q_st, idx = self.quantize(z_e)
+        z_q = self.codebook[idx]
+        obs_steps, act_steps = obs_win[:, :h], act_win
+        if decoder_steps is not None:
+            rows = torch.arange(b)[:, None]
+            obs_steps, act_steps = obs_steps[rows, decoder_steps], act_win[rows, decoder_steps]
+        m = act_steps.shape[1]
+        z_steps = z_q_st[:, None, :].expand(b, m, z_q_st.shape[-1]).reshape(b * m, -1)
+        pred = self.decode(obs_steps.reshape(b * m, -1), z_steps)
+        recon = F.mse_loss(pred, act_steps.reshape(b * m, -1).clamp(-1.0, 1.0))
+        cb, commit = vq.codebook_loss(z_e, z_q), vq.commitment_loss(z_e, z_q)
+        target = idx.detach()
+        log_p = self.prior_log_probs(obs_win[:, 0].detach())
+        prior_ce = F.nll_loss(log_p, target)
+        prior_acc = (log_p.argmax(1) == target).float().mean()
+        total = recon + cb + self.config.beta * commit + prior_ce
+        return SkillLosses(total, recon, cb, commit, prior_ce, prior_acc.detach(), z_e, idx)
+
+    # -- files ----------------------------------------------------------------------------------
+    def save(self, path_prefix: str | Path) -> None:
+        """Write `<prefix>.safetensors` (weights, normalisation) and `<prefix>.json` (config)."""
+        prefix = str(path_prefix)
+        save_tensors(prefix + ".safetensors", self.state_dict(), metadata={"format": _FORMAT})
+        write_json(
+            prefix + ".json",
+            {"format": _FORMAT, "version": _VERSION, "config": asdict(self.config)},
+        )
+
+    @classmethod
+    def load(cls, path_prefix: str | Path) -> SkillModel:
+        """Rebuild a model written by `save`, with identical predictions (in eval mode)."""
+        prefix = str(path_prefix)
+        meta = read_json(prefix + ".json")
+        if meta.get("format") != _FORMAT or meta.get("version") != _VERSION:
+            raise ArtifactError(
+                f"{prefix}.json: not a skilltree skill model (format "
+                f"{meta.get('format')!r}, version {meta.get('version')!r})"
+            )
+        known = {f.name for f in fields(SkillModelConfig)}
+        raw = {k: v for k, v in meta["config"].items() if k in known}
+        if raw.get("feature_names") is not None:
+            raw["feature_names"] = tuple(raw["feature_names"])
+        model = cls(SkillModelConfig(**raw))
+        state = load_tensors(prefix + ".safetensors")
+        try:
+            model.load_state_dict(state, strict=True)
+        except RuntimeError as exc:
+            first = str(exc).splitlines()[0]
+            raise ArtifactError(
+                f"{prefix}.safetensors: weights do not match the config ({first})"
+            ) from None
+        return model.eval()
