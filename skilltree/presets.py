@@ -36,7 +36,12 @@ class EnvPreset:
 
 _MINIKITCHEN_COMMON: dict[str, Any] = {
     "pretrain": {"num_skills": 16},
-    "train": {"delta": 1.5},
+    # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
+    # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
+    # in the 5-minute budget; the tree learns too slowly at the authors' 3e-4 (KL ~0.02 after 80k
+    # steps), so the preset uses 1e-3 and starts alpha lower.
+    "train": {"delta": 1.5, "total_env_steps": 100_000, "critic_layers": 2, "policy_lr": 1e-3,
+              "alpha_init": 0.1, "eval_every": 25_000, "checkpoint_every": 25_000},
     "distill": {"dc_threshold": 2},
 }
 

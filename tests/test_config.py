@@ -12,7 +12,7 @@ from skilltree.errors import SkillTreeError
 def test_preset_and_budget_layers():
     cfg = build_config("minikitchen-mlsh", "tiny")
     assert cfg.preset.tasks == ("microwave", "light switch", "slide cabinet", "hinge cabinet")
-    assert cfg.collect.episodes == 40  # from the tiny budget
+    assert cfg.collect.episodes == 12  # from the tiny budget
     assert cfg.train.delta == 1.5  # from the preset
     assert cfg.run_dir_path.name == "minikitchen-mlsh-seed0-tiny"
 
