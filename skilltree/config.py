@@ -34,7 +34,7 @@ class Config:
     env: str = "minikitchen-mkbl"
     """Environment preset: minikitchen-mkbl, minikitchen-mlsh (minikitchen = minikitchen-mkbl)."""
     budget: str = "default"
-    """Named compute budget: tiny (smoke test, seconds) or default (the README's numbers)."""
+    """Named compute budget: tiny (smoke test), small (minutes), default (the full preset)."""
     seed: int = 0
     """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
     run_name: str | None = None

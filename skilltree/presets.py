@@ -81,6 +81,11 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         "evaluate": {"episodes": 4, "num_envs": 4},
         "explain": {"episodes_per_skill": 1, "label_windows": 500},
     },
+    "small": {
+        "pretrain": {"steps": 1500},
+        "train": {"total_env_steps": 30_000, "eval_every": 10_000, "checkpoint_every": 10_000},
+        "distill": {"episodes": 300},
+    },
     "default": {},
 }
 

@@ -1,16 +1,30 @@
-"""Environments: MiniKitchen (built in) and adapters."""
+"""Environments: MiniKitchen (built in) and adapters.
+
+Importing this package registers every environment id with Gymnasium, using string entry points
+so that nothing heavy is imported until an environment is made. The Franka Kitchen ids are
+registered only when the `kitchen` extra (gymnasium-robotics) is installed.
+"""
+
+import importlib.util
 
 import gymnasium
 
-_MINIKITCHEN = "skilltree.envs.minikitchen:MiniKitchenEnv"
 _MKBL = ("microwave", "kettle", "bottom burner", "light switch")
 _MLSH = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
-# Literal task tuples (equal to minikitchen.MKBL / MLSH, checked by the tests) keep `import
-# skilltree` from importing the simulator. No max_episode_steps: the env truncates itself.
-for _id, _tasks in (
-    ("MiniKitchen-v0", ()),
-    ("MiniKitchen-MKBL-v0", _MKBL),
-    ("MiniKitchen-MLSH-v0", _MLSH),
-):
-    if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point=_MINIKITCHEN, kwargs={"tasks": _tasks})
+# Literal task tuples (equal to minikitchen.MKBL / MLSH and kitchen.MKBL / MLSH, checked by the
+# tests) keep `import skilltree` from importing the simulators. No max_episode_steps: each env
+# truncates itself.
+MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": _MKBL, "MiniKitchen-MLSH-v0": _MLSH}
+KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": _MKBL, "Kitchen-MLSH-v0": _MLSH}
+
+
+def register_ids(ids: dict[str, tuple[str, ...]], entry_point: str) -> None:
+    """Register each id with its ordered `tasks` (idempotent)."""
+    for env_id, tasks in ids.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, kwargs={"tasks": tasks})
+
+
+register_ids(MINIKITCHEN_IDS, "skilltree.envs.minikitchen:MiniKitchenEnv")
+if importlib.util.find_spec("gymnasium_robotics") is not None:
+    register_ids(KITCHEN_IDS, "skilltree.envs.kitchen:FrankaKitchenEnv")

@@ -1,0 +1,509 @@
+"""Franka Kitchen (gymnasium-robotics `FrankaKitchen-v1`) with the paper's ordered tasks.
+
+FrankaKitchen rewards every completed subtask in any order; SkillTree's benchmark tasks are
+ordered (MKBL: microwave, kettle, bottom burner, light switch; MLSH: microwave, light switch,
+slide cabinet, hinge cabinet): +1 only for the next subtask in order, the episode ends when all are
+done or at 280 steps. This module wraps the MuJoCo simulation of FrankaKitchen-v1 into a Gymnasium
+env with that reward, a flat float32 observation with named features (or the paper's 60-dim D4RL
+layout), copies of every observation (FrankaKitchen's share memory between calls), and simulator
+faults (NaN state, MuJoCo instability warnings) turned into a truncated episode with
+`info["fault"]` instead of an exception in the middle of a long run.
+
+Completion uses FrankaKitchen's own rule, ||qpos[slice] - goal|| < 0.3 on the noise-free state.
+In practice: microwave angle below ~-0.45 rad, kettle moved ~0.15 m or more toward +y onto the
+back-left burner, burner knobs below ~-0.58 / -0.62 rad, light switch below ~-0.39, slide cabinet
+above 0.07 m, right hinge door above ~1.15 rad.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
+    BONUS_THRESH,
+    OBS_ELEMENT_GOALS,
+    OBS_ELEMENT_INDICES,
+)
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv as _RoboticsKitchen
+
+from skilltree.envs.tasks import OrderedTaskTracker, subtask_indices
+
+logger = logging.getLogger(__name__)
+
+SUBTASKS: tuple[str, ...] = (
+    "microwave",
+    "kettle",
+    "bottom burner",
+    "top burner",
+    "light switch",
+    "slide cabinet",
+    "hinge cabinet",
+)
+"""The seven Kitchen subtasks; subtask labels and `info["subtask_done"]` index this order."""
+MKBL: tuple[str, ...] = ("microwave", "kettle", "bottom burner", "light switch")
+MLSH: tuple[str, ...] = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
+
+QPOS_INDICES: dict[str, np.ndarray] = {name: OBS_ELEMENT_INDICES[name] for name in SUBTASKS}
+"""Indices into the 30-dim MuJoCo qpos that each subtask's completion rule reads."""
+GOALS: dict[str, np.ndarray] = {name: OBS_ELEMENT_GOALS[name] for name in SUBTASKS}
+"""FrankaKitchen's goal value of each subtask's qpos slice."""
+COMPLETION_THRESHOLD: float = float(BONUS_THRESH)
+
+ROBOT_QPOS_NAMES: tuple[str, ...] = (
+    *(f"joint{i}" for i in range(1, 8)),
+    "finger_left",
+    "finger_right",
+)
+ROBOT_QVEL_NAMES: tuple[str, ...] = tuple(f"{n}_vel" for n in ROBOT_QPOS_NAMES)
+OBJECT_QPOS_NAMES: tuple[str, ...] = (
+    "bottom_right_knob_angle",
+    "bottom_right_flame",
+    "bottom_burner_angle",
+    "bottom_burner_flame",
+    "top_right_knob_angle",
+    "top_right_flame",
+    "top_burner_angle",
+    "top_burner_flame",
+    "light_switch_angle",
+    "light_block",
+    "slide_cabinet_pos",
+    "left_hinge_angle",
+    "hinge_cabinet_angle",
+    "microwave_angle",
+    "kettle_x",
+    "kettle_y",
+    "kettle_z",
+    "kettle_qw",
+    "kettle_qx",
+    "kettle_qy",
+    "kettle_qz",
+)
+"""Object joints in qpos order 9..29 (the 'bottom burner' task turns the bottom-left knob,
+'top burner' the top-left one, 'hinge cabinet' opens the right door)."""
+NAMED_FEATURES: tuple[str, ...] = (*ROBOT_QPOS_NAMES, *ROBOT_QVEL_NAMES, *OBJECT_QPOS_NAMES)
+"""`obs_layout="named"`: robot joint positions, robot joint velocities, object states (39)."""
+D4RL_FEATURES: tuple[str, ...] = (
+    *ROBOT_QPOS_NAMES,
+    *OBJECT_QPOS_NAMES,
+    *(f"goal_{n}" for n in (*ROBOT_QPOS_NAMES, *OBJECT_QPOS_NAMES)),
+)
+"""`obs_layout="d4rl"`: the paper's 60 dims, 9 robot qpos + 21 object qpos + 30 goal values."""
+OBS_LAYOUTS: tuple[str, ...] = ("named", "d4rl")
+
+_UNSTABLE = {
+    "BADQPOS": mujoco.mjtWarning.mjWARN_BADQPOS,
+    "BADQVEL": mujoco.mjtWarning.mjWARN_BADQVEL,
+    "BADQACC": mujoco.mjtWarning.mjWARN_BADQACC,
+}
+"""MuJoCo warnings that mean the state blew up (MuJoCo then silently resets the data)."""
+
+
+def subtask_conditions(qpos: np.ndarray) -> np.ndarray:
+    """(7,) bool in SUBTASKS order: does each subtask's completion rule hold for this qpos?"""
+    return np.array(
+        [np.linalg.norm(qpos[QPOS_INDICES[n]] - GOALS[n]) < COMPLETION_THRESHOLD for n in SUBTASKS]
+    )
+
+
+def goal_vector(tasks: Sequence[str]) -> np.ndarray:
+    """D4RL's 30 goal values: each task's goal at its qpos indices, zero elsewhere."""
+    goal = np.zeros(30)
+    subtask_indices(SUBTASKS, tasks)  # validates the names
+    for t in tasks:
+        goal[QPOS_INDICES[t]] = GOALS[t]
+    return goal
+
+
+def observation_from_raw(
+    raw: np.ndarray, obs_layout: str = "named", tasks: Sequence[str] = ()
+) -> np.ndarray:
+    """Convert FrankaKitchen-v1 59-dim observations (..., 59) to this module's layout (float32).
+
+    Works on one observation or a batch, e.g. the `observation` key of the Minari dataset
+    `D4RL/kitchen/mixed-v2`, so human data and generated data share one feature layout.
+    """
+    raw = np.asarray(raw, dtype=np.float64)
+    if raw.shape[-1] != 59:
+        raise ValueError(f"expected FrankaKitchen observations with 59 values, got {raw.shape}")
+    if obs_layout == "named":
+        return np.asarray(raw[..., :39], dtype=np.float32).copy()
+    if obs_layout == "d4rl":
+        goal = np.broadcast_to(goal_vector(tasks), (*raw.shape[:-1], 30))
+        return np.concatenate([raw[..., :9], raw[..., 18:39], goal], axis=-1).astype(np.float32)
+    raise ValueError(f"unknown obs_layout '{obs_layout}'; valid: {', '.join(OBS_LAYOUTS)}")
+
+
+class FrankaKitchenEnv(gymnasium.Env):
+    """FrankaKitchen-v1 with an ordered task, a flat float32 observation and fault handling.
+
+    `tasks` is any ordered list of the seven subtasks; () is play mode (reward always 0, never
+    terminates). Actions are FrankaKitchen's: 9 joint velocities in [-1, 1] (2 rad/s at 1; the
+    servo target is re-based every step on the observed joint positions, see `servo_base`).
+    The env truncates itself at `max_episode_steps` (register without a TimeLimit).
+    """
+
+    metadata = {"render_modes": ["rgb_array", "depth_array", "human"], "render_fps": 12}
+
+    def __init__(
+        self,
+        tasks: Sequence[str] = (),
+        obs_layout: str = "named",
+        max_episode_steps: int = 280,
+        robot_noise_ratio: float = 0.01,
+        object_noise_ratio: float = 0.0005,
+        render_mode: str | None = None,
+    ):
+        if obs_layout not in OBS_LAYOUTS:
+            raise ValueError(f"unknown obs_layout '{obs_layout}'; valid: {', '.join(OBS_LAYOUTS)}")
+        if max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        self.tasks = tuple(str(t) for t in tasks)
+        self._progress = OrderedTaskTracker(SUBTASKS, self.tasks, num_envs=1)
+        self.subtasks = SUBTASKS
+        self.obs_layout = obs_layout
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_mode = render_mode
+        self.feature_names = NAMED_FEATURES if obs_layout == "named" else D4RL_FEATURES
+        # Inner env with no task: its any-order reward and termination are ignored here.
+        self._sim = _RoboticsKitchen(
+            tasks_to_complete=[],
+            terminate_on_tasks_completed=False,
+            object_noise_ratio=object_noise_ratio,
+            robot_noise_ratio=robot_noise_ratio,
+            render_mode=render_mode,
+        )
+        self._goal = goal_vector(self.tasks)
+        dim = len(self.feature_names)
+        low, high = _feature_bounds(self.model, obs_layout)
+        self.observation_space = spaces.Box(low, high, shape=(dim,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(9,), dtype=np.float32)
+        self._elapsed = 0
+        self._fault: str | None = None
+        self._last_obs = np.zeros(dim, dtype=np.float32)
+
+    # -- MuJoCo access for scripted experts (privileged state) -----------------------------
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self._sim.model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._sim.data
+
+    @property
+    def servo_base(self) -> np.ndarray:
+        """(9,) the observed (noisy) robot qpos that the next action's velocity is added to:
+        the position servo target is `servo_base + 2 * action * 0.08`."""
+        return self._sim.robot_env._last_robot_qpos.copy()
+
+    @property
+    def initial_qpos(self) -> np.ndarray:
+        """(30,) the simulator state every reset starts from."""
+        return np.asarray(self._sim.robot_env.init_qpos, dtype=np.float64).copy()
+
+    @property
+    def dt(self) -> float:
+        return float(self._sim.robot_env.dt)
+
+    @property
+    def elapsed(self) -> int:
+        return self._elapsed
+
+    # -- Gymnasium API ---------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset to FrankaKitchen's fixed start (only observation noise is seeded).
+
+        `options={"state": s}` starts from a `get_state()` snapshot instead,
+        `options={"observation": obs}` from the state an observation describes.
+        """
+        super().reset(seed=seed)
+        raw, _ = self._sim.reset(seed=seed)
+        self._elapsed = 0
+        self._fault = None
+        options = options or {}
+        if "state" in options:
+            self._write_state(options["state"])
+            raw = self._sim_observation()
+        elif "observation" in options:
+            raw = self._write_observation(options["observation"])
+        self._progress.reset()
+        obs = self._observe(raw["observation"])
+        return obs, self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != (9,):
+            raise ValueError(f"Kitchen actions have 9 values, got shape {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"non-finite Kitchen action {action.tolist()}")
+        if self._fault is not None:  # the state is invalid: keep reporting the fault
+            return self._last_obs.copy(), 0.0, False, True, self._info()
+        before = {k: int(self.data.warning[w].number) for k, w in _UNSTABLE.items()}
+        self._elapsed += 1
+        try:
+            raw, _, _, _, _ = self._sim.step(action)
+        except mujoco.FatalError as err:
+            self._fault = f"MuJoCo error at step {self._elapsed}: {err}"
+        else:
+            self._fault = self._detect_fault(before, raw["observation"])
+        if self._fault is not None:
+            logger.warning("Kitchen episode truncated by a simulator fault: %s", self._fault)
+            return self._last_obs.copy(), 0.0, False, True, self._info()
+        reward, _ = self._progress.update(subtask_conditions(self.data.qpos)[None])
+        terminated = bool(self._progress.all_done[0])
+        truncated = self._elapsed >= self.max_episode_steps and not terminated
+        obs = self._observe(raw["observation"])
+        return obs, float(reward[0]), terminated, truncated, self._info()
+
+    def render(self):
+        return self._sim.render()
+
+    def close(self) -> None:
+        self._sim.close()
+
+    # -- state snapshots ---------------------------------------------------------------------
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Everything the dynamics depend on: qpos (30), qvel (29), the servo base (9), the
+        solver's warm start (29, for bit-exact replays), the step count and the task progress.
+        Observation noise (its RNG) is not part of it."""
+        return {
+            "qpos": self.data.qpos.copy(),
+            "qvel": self.data.qvel.copy(),
+            "qacc_warmstart": self.data.qacc_warmstart.copy(),
+            "servo_base": self.servo_base,
+            "elapsed": np.array(self._elapsed, dtype=np.int64),
+            **{f"progress_{k}": v for k, v in self._progress.get_state().items()},
+        }
+
+    def set_state(self, state: dict[str, np.ndarray]) -> np.ndarray:
+        """Restore a `get_state()` snapshot (mid-episode); return the observation of that state."""
+        self._write_state(state)
+        if "elapsed" in state:
+            self._elapsed = int(state["elapsed"])
+        progress = {k[len("progress_"):]: v for k, v in state.items() if k.startswith("progress_")}
+        if progress:
+            self._progress.set_state(progress)
+        self._fault = None
+        return self._observe(self._sim_observation()["observation"])
+
+    def reset_to_observation(self, obs: np.ndarray) -> np.ndarray:
+        """Reset to the state an observation of this env's layout describes; return its obs.
+
+        Positions come from the observation (robot and objects), robot velocities too in the
+        named layout; object velocities are zero. Observations carry FrankaKitchen's small noise
+        (~1e-3 rad on the robot), so the state matches the recorded one to that precision.
+        """
+        obs_new, _ = self.reset(options={"observation": obs})
+        return obs_new
+
+    # -- internals ---------------------------------------------------------------------------
+    def _write_state(self, state: dict[str, np.ndarray]) -> None:
+        qpos = np.asarray(state["qpos"], dtype=np.float64)
+        qvel = np.asarray(state["qvel"], dtype=np.float64)
+        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
+            raise ValueError(
+                f"Kitchen state needs qpos ({self.model.nq},) and qvel ({self.model.nv},), got "
+                f"{qpos.shape} and {qvel.shape}"
+            )
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = qvel
+        mujoco.mj_forward(self.model, self.data)
+        if "qacc_warmstart" in state:
+            self.data.qacc_warmstart[:] = np.asarray(state["qacc_warmstart"], dtype=np.float64)
+        base = state.get("servo_base", qpos[:9])
+        self._sim.robot_env._last_robot_qpos = np.asarray(base, dtype=np.float64).copy()
+
+    def _write_observation(self, obs: np.ndarray) -> dict[str, Any]:
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        if obs.shape != self.observation_space.shape:
+            raise ValueError(
+                f"expected a {self.obs_layout} observation of shape "
+                f"{self.observation_space.shape}, got {obs.shape}"
+            )
+        qpos = self.data.qpos.copy()
+        qvel = np.zeros(self.model.nv)
+        if self.obs_layout == "named":
+            qpos[:9], qvel[:9], qpos[9:] = obs[:9], obs[9:18], obs[18:39]
+        else:
+            qpos[:9], qpos[9:] = obs[:9], obs[9:30]
+        qpos[26:30] /= np.linalg.norm(qpos[26:30])  # the kettle quaternion carries noise
+        self._write_state({"qpos": qpos, "qvel": qvel, "servo_base": obs[:9]})
+        return self._sim_observation()
+
+    def _sim_observation(self) -> dict[str, Any]:
+        """FrankaKitchen's observation of the current state (fresh noise, servo base kept)."""
+        base = self._sim.robot_env._last_robot_qpos.copy()
+        raw = self._sim._get_obs(self._sim.robot_env._get_obs())
+        self._sim.robot_env._last_robot_qpos = base
+        return raw
+
+    def _detect_fault(self, before: dict[str, int], raw: np.ndarray) -> str | None:
+        for name, w in _UNSTABLE.items():
+            if int(self.data.warning[w].number) > before[name]:
+                return (
+                    f"MuJoCo warning {name} at step {self._elapsed} (unstable simulation; "
+                    f"MuJoCo reset the state)"
+                )
+        if not (
+            np.all(np.isfinite(self.data.qpos))
+            and np.all(np.isfinite(self.data.qvel))
+            and np.all(np.isfinite(raw))
+        ):
+            return f"non-finite simulator state at step {self._elapsed}"
+        return None
+
+    def _observe(self, raw: np.ndarray) -> np.ndarray:
+        if self.obs_layout == "named":
+            obs = np.asarray(raw[:39], dtype=np.float32).copy()
+        else:
+            obs = np.concatenate([raw[:9], raw[18:39], self._goal]).astype(np.float32)
+        self._last_obs = obs
+        return obs.copy()
+
+    def _info(self) -> dict[str, Any]:
+        tracker = self._progress
+        info: dict[str, Any] = {
+            "tasks_completed": tracker.completed_names(0),
+            "tasks_out_of_order": tracker.out_of_order_names(0),
+            "num_completed": int(tracker.progress[0]),
+            "subtask_done": dict(zip(SUBTASKS, map(bool, tracker.subtask_done[0]), strict=True)),
+            "elapsed": self._elapsed,
+        }
+        if self._fault is not None:
+            info["fault"] = self._fault
+        return info
+
+
+class BatchedKitchenEnv:
+    """N FrankaKitchenEnv copies behind the project's batched-env protocol (as
+    `BatchedMiniKitchen`): `reset(seed, mask)`, `step(actions)` with array infos, no auto-reset,
+    `reset_to_observations(obs)`, `get_state() / set_state(state)`.
+
+    MuJoCo steps one simulation at a time, so this is a loop, not a vectorised core.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        tasks: Sequence[str] = MKBL,
+        max_episode_steps: int = 280,
+        seed: int | None = None,
+        obs_layout: str = "named",
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.envs = [
+            FrankaKitchenEnv(tasks, obs_layout=obs_layout, max_episode_steps=max_episode_steps)
+            for _ in range(num_envs)
+        ]
+        self.num_envs = int(num_envs)
+        self.tasks = self.envs[0].tasks
+        self.subtasks = SUBTASKS
+        self.feature_names = self.envs[0].feature_names
+        self.obs_dim = len(self.feature_names)
+        self.act_dim = 9
+        self._rng = np.random.default_rng(seed)
+        self._obs = np.zeros((num_envs, self.obs_dim), dtype=np.float32)
+
+    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> np.ndarray:
+        """Reset all envs (or those where `mask` is True); per-env seeds come from `seed`."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        seeds = self._rng.integers(0, 2**31, self.num_envs)
+        rows = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
+        for i in np.flatnonzero(rows):
+            self._obs[i] = self.envs[i].reset(seed=int(seeds[i]))[0]
+        return self._obs.copy()
+
+    def reset_to_observations(self, obs: np.ndarray) -> np.ndarray:
+        """Start every env from the state its row of `obs` describes (see
+        `FrankaKitchenEnv.reset_to_observation`)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape != (self.num_envs, self.obs_dim):
+            raise ValueError(
+                f"expected observations ({self.num_envs}, {self.obs_dim}), got {obs.shape}"
+            )
+        for i, env in enumerate(self.envs):
+            self._obs[i] = env.reset_to_observation(obs[i])
+        return self._obs.copy()
+
+    def step(self, actions: np.ndarray):
+        actions = np.asarray(actions, dtype=np.float32)
+        n = self.num_envs
+        reward = np.zeros(n, np.float32)
+        terminated = np.zeros(n, bool)
+        truncated = np.zeros(n, bool)
+        done = np.zeros((n, len(SUBTASKS)), bool)
+        in_order = np.zeros((n, len(SUBTASKS)), bool)
+        completed = np.zeros(n, np.int64)
+        elapsed = np.zeros(n, np.int64)
+        fault = np.zeros(n, bool)
+        for i, env in enumerate(self.envs):
+            self._obs[i], reward[i], terminated[i], truncated[i], info = env.step(actions[i])
+            done[i] = [info["subtask_done"][name] for name in SUBTASKS]
+            in_order[i] = [name in info["tasks_completed"] for name in SUBTASKS]
+            completed[i] = info["num_completed"]
+            elapsed[i] = info["elapsed"]
+            fault[i] = "fault" in info
+        info_arrays = {
+            "num_completed": completed,
+            "subtask_done": done,
+            "completed_in_order": in_order,
+            "elapsed": elapsed,
+            "fault": fault,
+        }
+        return self._obs.copy(), reward, terminated, truncated, info_arrays
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        states = [env.get_state() for env in self.envs]
+        return {key: np.stack([st[key] for st in states]) for key in states[0]}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for i, env in enumerate(self.envs):
+            self._obs[i] = env.set_state({key: value[i] for key, value in state.items()})
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def _feature_bounds(model: mujoco.MjModel, obs_layout: str) -> tuple[np.ndarray, np.ndarray]:
+    """Loose physical bounds: joint ranges widened by 0.1 (limits are soft and observations are
+    noisy), +-100 for velocities, +-5 m for the kettle position, +-1.5 for its quaternion and
+    +-2 for the constant goal values."""
+    lo_q = np.empty(30)
+    hi_q = np.empty(30)
+    for j in range(model.njnt):
+        adr = int(model.jnt_qposadr[j])
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            lo_q[adr : adr + 3], hi_q[adr : adr + 3] = -5.0, 5.0
+            lo_q[adr + 3 : adr + 7], hi_q[adr + 3 : adr + 7] = -1.5, 1.5
+        else:
+            lo_q[adr], hi_q[adr] = model.jnt_range[j, 0] - 0.1, model.jnt_range[j, 1] + 0.1
+    vel = np.full(9, 100.0)
+    if obs_layout == "named":
+        low = np.concatenate([lo_q[:9], -vel, lo_q[9:]])
+        high = np.concatenate([hi_q[:9], vel, hi_q[9:]])
+    else:
+        low = np.concatenate([lo_q, np.full(30, -2.0)])
+        high = np.concatenate([hi_q, np.full(30, 2.0)])
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+def register_kitchen_envs() -> None:
+    """Register `Kitchen-v0` (kwarg `tasks`, default play), `Kitchen-MKBL-v0`, `Kitchen-MLSH-v0`.
+
+    Idempotent; `import skilltree` already does this when gymnasium-robotics is installed. No
+    TimeLimit is added: the env truncates itself at `max_episode_steps` (280).
+    """
+    from skilltree.envs import KITCHEN_IDS, register_ids
+
+    register_ids(KITCHEN_IDS, "skilltree.envs.kitchen:FrankaKitchenEnv")
