@@ -114,8 +114,10 @@ class PretrainConfig:
     """Steps between atomic checkpoints, plus one at the end (only the newest is kept)."""
     seed: int = 0
     """Seed of the split, the samplers, the initialisation and the code revival."""
-    num_threads: int = 2
-    """torch intra-op threads during training (restored afterwards)."""
+    num_threads: int = 1
+    """torch intra-op threads during training (restored afterwards). 1 by default: at these
+    layer sizes a second thread gains little, and when the other core is busy (data loading, a
+    sweep's other cell) two threads thrash: measured 2 vs 20 steps/s on the loaded dev machine."""
 
     def model_config(
         self, obs_dim: int, act_dim: int, feature_names: Sequence[str] | None

@@ -117,6 +117,8 @@ class TrainConfig:
     """Log averaged update scalars every this many env steps."""
     seed: int = 0
     """Seed of network initialisation, rollouts, replay sampling and evaluation."""
+    num_threads: int = 1
+    """torch intra-op threads during training (restored afterwards); see PretrainConfig."""
 
 
 class SkillModelLike(Protocol):
@@ -386,6 +388,22 @@ def _resume_fingerprint(config: TrainConfig) -> str:
 
 
 def train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFactory,
+          run_dir: RunDir | str | Path, resume: bool = False, progress: bool = True
+          ) -> dict[str, Any]:
+    """Train the tree policy; return counters, the final evaluation and the artifact paths.
+
+    ``env_factory(num_envs, seed)`` builds the batched task env (called twice: training and
+    evaluation envs). ``resume=True`` continues from ``checkpoints/train`` if present.
+    """
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(config.num_threads)
+    try:
+        return _train(config, skill_model, env_factory, run_dir, resume, progress)
+    finally:
+        torch.set_num_threads(prev_threads)
+
+
+def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFactory,
           run_dir: RunDir | str | Path, resume: bool = False, progress: bool = True
           ) -> dict[str, Any]:
     """Train the tree policy; return counters, the final evaluation and the artifact paths.
