@@ -7,12 +7,17 @@ every stage of one run agrees on it. User errors print one line and exit with st
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Sequence
 
 from rich.console import Console
 
 from skilltree.errors import SkillTreeError
+
+# OpenMP threads that spin while waiting thrash when the other core is busy (measured 843 vs 80
+# ms per pretrain step with two threads); passive waiting must be set before torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 console = Console(stderr=True)
 

@@ -29,6 +29,9 @@ VARIANTS = (("D", "distilled_D"), ("DC+D", "distilled_DCD"))
 
 # -- shared helpers -----------------------------------------------------------------------------
 def _prepare(cfg: Config) -> RunDir:
+    # Roll-outs run small batches where a second torch thread only adds contention (and thrashes
+    # when the other core is busy); pretrain and train set their own configured thread count.
+    torch.set_num_threads(1)
     run_dir = RunDir(cfg.run_dir_path).create()
     write_json(run_dir.file("config.json"), cfg.to_dict())
     return run_dir

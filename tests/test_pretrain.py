@@ -267,3 +267,30 @@ def test_closed_loop_check_reproduces_point_world_demos(tmp_path) -> None:
     )
     bad = closed_loop_check(untrained, held_out, env_factory=lambda n, t: PointWorld(n, t))
     assert bad["reproduction_rate"] <= report["reproduction_rate"] - 0.3
+
+
+@pytest.mark.slow
+def test_default_minikitchen_run_uses_most_codes_and_reproduces_demos(tmp_path) -> None:
+    """The default Stage-1 run on 600 MiniKitchen play trajectories (~5 min on 2 free cores).
+
+    Measured: 16/16 codes, reproduction 0.635 (the brief's target is 0.8, not reached); the
+    bound below guards against regressions, it is not the target.
+    """
+    demonstrator = pytest.importorskip("skilltree.envs.demonstrator")
+    from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS
+
+    train = demonstrator.generate_play_episodes(600, seed=0)
+    # One thread: on a shared, oversubscribed machine two OpenMP threads ran ~14x slower.
+    summary = pretrain(
+        PretrainConfig(num_threads=1),
+        train,
+        FEATURE_NAMES,
+        RunDir(tmp_path / "run"),
+        resume=False,
+        progress=False,
+    )
+    assert summary["val_codes_used"] >= 12
+    model = SkillModel.load(tmp_path / "run" / "checkpoints" / "skill_model")
+    demos = demonstrator.generate_play_episodes(200, seed=1)
+    report = closed_loop_check(model, demos, subtask_names=SUBTASKS)
+    assert report["reproduction_rate"] >= 0.55, report
