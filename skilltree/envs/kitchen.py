@@ -9,9 +9,14 @@ layout), copies of every observation (FrankaKitchen's share memory between calls
 faults (NaN state, MuJoCo instability warnings) turned into a truncated episode with
 `info["fault"]` instead of an exception in the middle of a long run.
 
+Also here: `observation_from_raw` converts FrankaKitchen-v1 observations (e.g. the Minari dataset
+`D4RL/kitchen/mixed-v2`) to the same layouts, `BatchedKitchenEnv` puts N envs behind the
+project's batched-env protocol, and `register_kitchen_envs` registers the Gymnasium ids.
+
 Completion uses FrankaKitchen's own rule, ||qpos[slice] - goal|| < 0.3 on the noise-free state.
 In practice: microwave angle below ~-0.45 rad, kettle moved ~0.15 m or more toward +y onto the
-back-left burner, burner knobs below ~-0.58 / -0.62 rad, light switch below ~-0.39, slide cabinet
+back-left burner, burner knobs turned to -0.58..-1.18 / -0.62..-1.22 rad (a window: turned
+further, they fail again), light switch below ~-0.39, slide cabinet
 above 0.07 m, right hinge door above ~1.15 rad.
 """
 

@@ -74,11 +74,6 @@ def matrix_to_rotvec(r: np.ndarray) -> np.ndarray:
     return w
 
 
-def rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 # --------------------------------------------------------------------------------------------
 # Kinematics
 # --------------------------------------------------------------------------------------------
@@ -777,23 +772,23 @@ def choose_pregrasp_table(
 PREGRASP_TABLE: dict[str, tuple[Variant, np.ndarray]] = {
     "microwave": (
         Variant(spin=0, pitch=-0.45),
-        np.array([-1.10663, -1.51405, 2.00334, -1.81119, -0.20266, 1.64267, 1.78982]),
+        np.array([-1.08519, -1.55327, 2.0374, -1.81355, 0.1881, 1.64175, 1.45003]),
     ),
     "kettle": (
-        Variant(spin=0, pitch=-0.15),
-        np.array([-0.60835, -0.65198, 2.20618, -2.77406, -1.43899, 0.6638, 1.55698]),
+        Variant(spin=0, pitch=-0.45),
+        np.array([0.65211, -0.6115, 0.73034, -3.00666, -1.23537, 0.83739, 0.79474]),
     ),
     "bottom burner": (
         Variant(spin=2, pitch=0.15),
-        np.array([0.00855, -0.12888, 0.54272, -2.5442, -2.51033, 0.48164, -0.33877]),
+        np.array([0.14684, -0.12061, 0.40524, -2.5462, -2.51517, 0.47123, -0.352]),
     ),
     "top burner": (
         Variant(spin=0, pitch=0.0),
-        np.array([-1.00128, -1.03164, 1.06293, -2.28335, -0.65663, 1.85172, 1.50146]),
+        np.array([-0.95305, -0.98124, 1.149, -2.33481, -0.15586, 1.83503, 1.01223]),
     ),
     "light switch": (
         Variant(spin=0, pitch=-0.15),
-        np.array([-0.86366, -0.99623, 1.20349, -2.39026, -0.39457, 1.7335, 1.29164]),
+        np.array([-0.85634, -0.99643, 1.25362, -2.40677, -0.1108, 1.73329, 1.0436]),
     ),
     "slide cabinet": (
         Variant(spin=0, pitch=-0.45),
@@ -1106,8 +1101,10 @@ def generate_kitchen_play_results(
     max_steps: int = PLAY_MAX_STEPS,
     redraw: bool = False,
 ) -> list[PlayResult]:
-    """`run_play_episode` for episodes 0..num_episodes-1, in `workers` processes (spawned, so
-    the caller's threads and torch state are not forked), results in episode order.
+    """`run_play_episode` for episodes 0..num_episodes-1, in `workers` processes, results in
+    episode order. The processes are spawned (the caller's threads and torch state are not
+    forked), so a script that calls this with workers > 1 needs the usual
+    `if __name__ == "__main__":` guard.
 
     redraw=False keeps every first draw (what the demonstrator achieves, for measuring);
     redraw=True replaces an invalid trajectory by a new draw (for datasets).
