@@ -9,13 +9,12 @@ import importlib.util
 
 import gymnasium
 
-_MKBL = ("microwave", "kettle", "bottom burner", "light switch")
-_MLSH = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
-# Literal task tuples (equal to minikitchen.MKBL / MLSH and kitchen.MKBL / MLSH, checked by the
-# tests) keep `import skilltree` from importing the simulators. No max_episode_steps: each env
-# truncates itself.
-MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": _MKBL, "MiniKitchen-MLSH-v0": _MLSH}
-KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": _MKBL, "Kitchen-MLSH-v0": _MLSH}
+from skilltree.envs.tasks import MKBL, MLSH
+
+# The task tuples come from the light `tasks` module, so `import skilltree` does not import the
+# simulators. No max_episode_steps: each env truncates itself.
+MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": MKBL, "MiniKitchen-MLSH-v0": MLSH}
+KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": MKBL, "Kitchen-MLSH-v0": MLSH}
 
 
 def register_ids(ids: dict[str, tuple[str, ...]], entry_point: str) -> None:

@@ -37,22 +37,17 @@ from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
 )
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv as _RoboticsKitchen
 
-from skilltree.envs.tasks import OrderedTaskTracker, subtask_indices
+from skilltree.envs.tasks import (  # noqa: F401 (MKBL, MLSH re-exported)
+    KITCHEN_SUBTASKS,
+    MKBL,
+    MLSH,
+    OrderedTaskTracker,
+    subtask_indices,
+)
 
 logger = logging.getLogger(__name__)
 
-SUBTASKS: tuple[str, ...] = (
-    "microwave",
-    "kettle",
-    "bottom burner",
-    "top burner",
-    "light switch",
-    "slide cabinet",
-    "hinge cabinet",
-)
-"""The seven Kitchen subtasks; subtask labels and `info["subtask_done"]` index this order."""
-MKBL: tuple[str, ...] = ("microwave", "kettle", "bottom burner", "light switch")
-MLSH: tuple[str, ...] = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
+SUBTASKS: tuple[str, ...] = KITCHEN_SUBTASKS
 
 QPOS_INDICES: dict[str, np.ndarray] = {name: OBS_ELEMENT_INDICES[name] for name in SUBTASKS}
 """Indices into the 30-dim MuJoCo qpos that each subtask's completion rule reads."""

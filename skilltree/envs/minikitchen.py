@@ -60,20 +60,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from skilltree.envs.tasks import OrderedTaskTracker
+from skilltree.envs.tasks import KITCHEN_SUBTASKS, MKBL, MLSH, OrderedTaskTracker  # noqa: F401 (re-exported)
 
-SUBTASKS: tuple[str, ...] = (
-    "microwave",
-    "kettle",
-    "bottom burner",
-    "top burner",
-    "light switch",
-    "slide cabinet",
-    "hinge cabinet",
-)
-"""The seven subtasks, in this fixed order (indices used in labels and info arrays)."""
-MKBL: tuple[str, ...] = ("microwave", "kettle", "bottom burner", "light switch")
-MLSH: tuple[str, ...] = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
+SUBTASKS: tuple[str, ...] = KITCHEN_SUBTASKS
 
 FEATURE_NAMES: tuple[str, ...] = (
     "gripper_x",
