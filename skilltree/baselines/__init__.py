@@ -1,0 +1,15 @@
+"""The paper's baselines, run side by side with SkillTree: SPiRL, VQ-SPiRL, BC+SAC and CART.
+
+`run_baseline(cfg, name)` trains and evaluates one of them into its own run directory with the
+same environment, dataset, env-step budget and evaluation as SkillTree (see `runner`).
+"""
+
+from skilltree.baselines.runner import (
+    BASELINES,
+    BaselineConfig,
+    baseline_config,
+    baseline_run_name,
+    run_baseline,
+)
+
+__all__ = ["BASELINES", "BaselineConfig", "baseline_config", "baseline_run_name", "run_baseline"]

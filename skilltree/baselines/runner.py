@@ -1,0 +1,611 @@
+"""Run a baseline side by side with SkillTree: `run_baseline(cfg, name)`.
+
+Every baseline uses the run's environment preset, dataset, seed, Stage-1 settings (`cfg.pretrain`:
+windows, optimiser, steps), Stage-2 SAC settings and env-step budget (`cfg.train`, in particular
+`total_env_steps`), and the same final evaluation (`evaluate_policy` on the start states of
+`cfg.evaluate`, exactly as `skilltree evaluate`). What differs lives in `BaselineConfig`.
+
+Run directory: ``<runs_root>/<SkillTree run name>-<baseline>`` (for example
+``runs/minikitchen-mkbl-seed0-spirl``), with the pipeline's layout: ``config.json``,
+``baseline.json`` (method and `BaselineConfig`), ``checkpoints/``, ``metrics.csv`` + ``tb/``
+(every RL baseline logs ``eval/acs_mean`` over env steps of its RL stage, stage ``train``, from
+step 0 = the initial policy), ``results.json`` (``rows`` of `PolicyResult.to_dict()`) and
+``results.md``. Each stage writes ``<stage>.done.json`` with a fingerprint of what determines it;
+a stage already done under the same fingerprint is skipped, so rerunning a finished baseline
+only re-reads its results. An interrupted RL stage restarts from scratch (no mid-run resume).
+
+- ``spirl``: Gaussian skills + Gaussian prior (`pretrain_spirl`), then `SquashedGaussianSAC`
+  over z with KL to the prior (delta 5, z = 2 tanh(u)).
+- ``vq-spirl``: SkillTree's VQ skill model (REUSED from the SkillTree run directory
+  ``cfg.run_dir_path`` when its pretrain stage finished under the same configuration, otherwise
+  trained here by the pipeline's own `run_pretrain`), an MLP prior, `MLPSkillSAC` (delta 1.5).
+- ``bc-sac``: `fit_bc`, then flat `SquashedGaussianSAC` without prior on raw actions.
+- ``cart``: imitates the SPiRL agent of the SAME configuration and seed, REUSING the ``spirl``
+  run directory (``<run name>-spirl``) when its RL stage is done there, otherwise running the
+  whole ``spirl`` baseline first; it is RL-free itself. Its one ``eval/acs_mean`` point is logged
+  at the env steps behind it (the teacher's RL budget plus the imitation roll-outs).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+import torch
+
+from skilltree.baselines.bc_sac import BCSACConfig, bc_sac_train_config, fit_bc, identity_decode
+from skilltree.baselines.cart import CartConfig, CartPolicy, fit_cart, record_teacher
+from skilltree.baselines.spirl import (
+    ActionReplay,
+    ContinuousLearner,
+    ContinuousSelector,
+    SpirlConfig,
+    SpirlSkillModel,
+    SquashedGaussianSAC,
+    gaussian_act,
+    load_policy,
+    pretrain_spirl,
+    save_policy,
+    spirl_train_config,
+)
+from skilltree.baselines.vq_spirl import (
+    DiscreteLearner,
+    MLPSkillPrior,
+    MLPSkillSAC,
+    VQSpirlConfig,
+    fit_mlp_prior,
+)
+from skilltree.errors import SkillTreeError
+from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
+from skilltree.io import load_tensors, read_json, save_tensors, write_json, write_text
+from skilltree.rl.replay import Batch, ReplayBuffer
+from skilltree.rl.rollout import HierarchicalCollector, Selector, run_episodes, summarize
+from skilltree.rl.sac import TrainConfig
+from skilltree.runs import MetricsLogger, RunDir, fingerprint
+from skilltree.seeding import seed_everything
+
+if TYPE_CHECKING:  # skilltree.config may import BaselineConfig from here: no import at run time
+    from skilltree.config import Config
+
+BASELINES: tuple[str, ...] = ("spirl", "vq-spirl", "bc-sac", "cart")
+TITLES = {"spirl": "SPiRL", "vq-spirl": "VQ-SPiRL", "bc-sac": "BC+SAC", "cart": "CART"}
+
+
+@dataclass
+class BaselineConfig:
+    """The baselines' own settings; everything shared with SkillTree comes from `Config`."""
+
+    spirl: SpirlConfig = field(default_factory=SpirlConfig)
+    """SPiRL: continuous skills, Gaussian prior, SAC over z."""
+    vq_spirl: VQSpirlConfig = field(default_factory=VQSpirlConfig)
+    """VQ-SPiRL: SkillTree's VQ skills with an MLP prior and MLP policy."""
+    bc_sac: BCSACConfig = field(default_factory=BCSACConfig)
+    """BC+SAC: behaviour cloning, then flat SAC."""
+    cart: CartConfig = field(default_factory=CartConfig)
+    """CART: a depth-10 regression tree imitating the SPiRL agent on raw actions."""
+    num_threads: int = 1
+    """torch intra-op threads while a baseline runs (restored afterwards); these networks are
+    small, and on a shared machine extra threads mostly add contention."""
+
+
+BASELINE_BUDGETS: dict[str, dict[str, Any]] = {
+    "tiny": {"vq_spirl": {"prior_steps": 40, "prior_batch_size": 64},
+             "bc_sac": {"steps": 40, "batch_size": 64, "updates_per_step": 0.05},
+             "cart": {"episodes": 8}},
+    "default": {},
+}
+"""Per-budget overrides of `BaselineConfig`, used while `Config` has no `baselines` section."""
+
+
+def baseline_config(cfg: Config) -> BaselineConfig:
+    """`cfg.baselines` when the Config has that section, else the defaults for `cfg.budget`."""
+    from skilltree.config import apply_overrides
+
+    section = getattr(cfg, "baselines", None)
+    if isinstance(section, BaselineConfig):
+        return section
+    return apply_overrides(BaselineConfig(), BASELINE_BUDGETS.get(cfg.budget, {}), "baselines")
+
+
+def baseline_run_name(cfg: Config, name: str) -> str:
+    """The baseline's run directory name: the SkillTree run's name plus ``-<name>``."""
+    return f"{cfg.run_dir_path.name}-{name}"
+
+
+# -- the online RL stage shared by spirl, vq-spirl and bc-sac ------------------------------------
+class OnlineLearner(Protocol):
+    """An agent + replay as `train_online` drives it (see `ContinuousLearner`, `DiscreteLearner`).
+
+    ``selector(mode, num_envs, rng)`` returns a collector selector and the codebook it indexes;
+    modes are ``warmup_mode``, ``train_mode`` and the values of ``eval_modes`` (whose keys are
+    metric-prefix suffixes, "" for the main ``eval/`` curve).
+    """
+
+    decode: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+    horizon: int
+    warmup_mode: str
+    train_mode: str
+    eval_modes: dict[str, str]
+
+    def selector(self, mode: str, num_envs: int, rng: np.random.Generator
+                 ) -> tuple[Selector, torch.Tensor]: ...
+
+    def store(self, batch: Batch, codebook: torch.Tensor) -> None: ...
+
+    def learn(self, batch_size: int) -> dict[str, float]: ...
+
+
+EnvFactory = Callable[[int, int], Any]
+
+
+def evaluate_modes(learner: OnlineLearner, env: Any, episodes: int, seed: int
+                   ) -> dict[str, dict[str, float]]:
+    """`summarize` scalars of every evaluation mode, each on the same start states (`seed`)."""
+    names = getattr(env, "subtasks", None)
+    out = {}
+    for suffix, mode in learner.eval_modes.items():
+        select, codebook = learner.selector(mode, env.num_envs, np.random.default_rng(seed))
+        eps = run_episodes(env, learner.decode, codebook, select, episodes, learner.horizon,
+                           seed=seed)
+        out[suffix] = summarize(eps, names)
+    return out
+
+
+def _log_eval(logger: MetricsLogger, step: int, result: dict[str, dict[str, float]]) -> None:
+    for suffix, scalars in result.items():
+        logger.log(step, scalars, prefix="eval/" if suffix == "" else f"eval_{suffix}/")
+
+
+def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFactory,
+                 run_dir: RunDir, progress: bool = True, stage: str = "train") -> dict[str, Any]:
+    """Collect with the learner for `config.total_env_steps` env steps, updating as Stage 2 does.
+
+    Same cadence as `skilltree.rl.sac.train`: `warmup_transitions` collected in the learner's
+    warm-up mode before any update, then `updates_per_step` updates per transition (fractions
+    accumulate), batches of `batch_size`; evaluation every `eval_every` env steps (and at step 0
+    and at the end) on the same envs and start states as Stage 2's (seeds `seed + 1_000_003` and
+    `seed + 7_919`), logged as ``eval/acs_mean`` etc.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    env = env_factory(config.num_envs, config.seed)
+    eval_env = env_factory(config.num_envs, config.seed + 1_000_003)
+    eval_seed = config.seed + 7_919
+    collector = HierarchicalCollector(env, learner.decode, learner.horizon, seed=config.seed + 1)
+    rng = np.random.default_rng(config.seed + 3)
+    steps = transitions = updates = 0
+    credit, sums, count = 0.0, {}, 0
+    next_eval, next_log = config.eval_every, config.log_every
+    recent: list[int] = []
+    start = time.time()
+    columns = (TextColumn(stage), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("{task.fields[info]}"))
+    with MetricsLogger(run_dir, stage) as logger, Progress(*columns, disable=not progress) as bar:
+        logger.truncate_after(-1)
+        task = bar.add_task(stage, total=config.total_env_steps, info="")
+        collector.reset()
+        final = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
+        _log_eval(logger, 0, final)
+        while steps < config.total_env_steps:
+            warm = transitions < config.warmup_transitions
+            mode = learner.warmup_mode if warm else learner.train_mode
+            select, codebook = learner.selector(mode, config.num_envs, rng)
+            batch, episodes = collector.step(select, codebook)
+            learner.store(batch, codebook)
+            steps += int(batch.n_steps.sum())
+            transitions += len(batch.skill)
+            for ep in episodes:
+                recent = (recent + [ep.num_completed])[-20:]
+                logger.log(steps, {"acs": ep.num_completed, "return": ep.episode_return,
+                                   "length": ep.length}, prefix="episode/")
+            if not warm:
+                credit += len(batch.skill) * config.updates_per_step
+                n_updates, credit = int(credit), credit - int(credit)
+                for _ in range(n_updates):
+                    for key, value in learner.learn(config.batch_size).items():
+                        sums[key] = sums.get(key, 0.0) + value
+                count += n_updates
+                updates += n_updates
+            finished = steps >= config.total_env_steps
+            if steps >= next_log or finished:
+                if count:
+                    logger.log(steps, {k: v / count for k, v in sums.items()})
+                logger.log(steps, {"charts/transitions": transitions, "charts/updates": updates,
+                                   "charts/env_steps_per_s": steps / max(time.time() - start,
+                                                                         1e-9)})
+                sums, count = {}, 0
+                next_log = (steps // config.log_every + 1) * config.log_every
+            if steps >= next_eval or finished:
+                final = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
+                _log_eval(logger, steps, final)
+                next_eval = (steps // config.eval_every + 1) * config.eval_every
+            info = f"acs(last {len(recent)}) {np.mean(recent):.2f}" if recent else ""
+            bar.update(task, completed=min(steps, config.total_env_steps), info=info)
+    return {"env_steps": steps, "transitions": transitions, "updates": updates, "eval": final,
+            "wall_time_s": time.time() - start}
+
+
+# -- one baseline run ----------------------------------------------------------------------------
+@dataclass
+class _Run:
+    """A baseline's configuration, run directory and stage fingerprints."""
+
+    cfg: Config
+    """The run's Config with `run_name` pointing at the baseline's own directory."""
+    base: Config
+    """The Config as given (its run directory is the SkillTree run's)."""
+    bcfg: BaselineConfig
+    name: str
+    run_dir: RunDir
+
+    def fingerprint(self, stage: str) -> str:
+        """Hash of what determines `stage` of this baseline (upstream stages included)."""
+        cfg = self.cfg
+        parts: dict[str, Any] = {
+            "method": self.name, "stage": stage, "dataset": cfg.dataset_ref(), "seed": cfg.seed,
+            "env": cfg.preset.name, "pretrain": asdict(cfg.pretrain),
+            "collect": None if cfg.dataset is not None else asdict(cfg.collect),
+            "section": _section(self.bcfg, self.name, stage),
+        }
+        if stage in ("train", "evaluate"):
+            parts["train"] = asdict(cfg.train)
+        if stage == "evaluate":
+            parts["evaluate"] = asdict(cfg.evaluate)
+        if self.name == "cart":
+            parts["teacher"] = _make_run(self.base, self.bcfg, "spirl").fingerprint("train")
+            parts["evaluate"] = asdict(cfg.evaluate)
+        return fingerprint(parts)
+
+    def done(self, stage: str) -> bool:
+        return self.run_dir.is_done(stage, self.fingerprint(stage))
+
+    def mark(self, stage: str, started: float) -> None:
+        self.run_dir.mark_done(stage, self.fingerprint(stage),
+                               seconds=time.perf_counter() - started)
+
+    def env(self, num_envs: int, seed: int) -> Any:
+        from skilltree.pipeline import make_env
+
+        return make_env(self.cfg, num_envs, seed)
+
+    def train_config(self, train: TrainConfig) -> TrainConfig:
+        return replace(train, seed=self.cfg.seed)
+
+
+_STAGE_FIELDS: dict[tuple[str, str], tuple[str, ...]] = {
+    ("spirl", "spirl_pretrain"): ("kl_weight", "prior_hidden", "prior_layers"),
+    ("vq-spirl", "prior"): ("prior_hidden", "prior_layers", "prior_steps", "prior_batch_size",
+                            "prior_lr"),
+    ("bc-sac", "bc"): ("hidden", "layers", "steps", "batch_size", "lr", "action_clip"),
+}
+"""The fields of a baseline's section that an early stage depends on (the rest only matter
+later), so that changing, e.g., SPiRL's delta does not retrain its skills."""
+
+
+def _section(bcfg: BaselineConfig, name: str, stage: str) -> dict[str, Any]:
+    if name == "cart":
+        return {"cart": asdict(bcfg.cart)}  # the teacher enters through its own fingerprint
+    section = asdict(getattr(bcfg, name.replace("-", "_")))
+    keep = _STAGE_FIELDS.get((name, stage))
+    return section if keep is None else {k: section[k] for k in keep}
+
+
+def _make_run(cfg: Config, bcfg: BaselineConfig, name: str) -> _Run:
+    bl_cfg = replace(cfg, run_name=baseline_run_name(cfg, name))
+    return _Run(bl_cfg, cfg, bcfg, name, RunDir(bl_cfg.run_dir_path))
+
+
+def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
+                 ) -> dict[str, Any]:
+    """Train and evaluate baseline `name` (spirl, vq-spirl, bc-sac, cart) for `cfg`.
+
+    `baselines` overrides `baseline_config(cfg)`. Returns the results (as written to
+    ``results.json``) plus ``run_dir`` and the per-stage reports of this call.
+    """
+    key = name.lower().replace("_", "-")
+    if key not in BASELINES:
+        raise SkillTreeError(f"unknown baseline '{name}'; valid: {', '.join(BASELINES)}")
+    bcfg = baselines if baselines is not None else baseline_config(cfg)
+    run = _make_run(cfg, bcfg, key)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(bcfg.num_threads)
+    try:
+        run.run_dir.create()
+        write_json(run.run_dir.file("config.json"), run.cfg.to_dict())
+        write_json(run.run_dir.file("baseline.json"),
+                   {"method": key, "title": TITLES[key], "baselines": asdict(bcfg),
+                    "skilltree_run_dir": str(cfg.run_dir_path)})
+        if run.done("evaluate"):
+            results = read_json(run.run_dir.file("results.json"))
+            return {**results, "run_dir": str(run.run_dir.path), "skipped": True}
+        reports = {"spirl": _run_spirl, "vq-spirl": _run_vq_spirl, "bc-sac": _run_bc_sac,
+                   "cart": _run_cart}[key](run)
+        return {**read_json(run.run_dir.file("results.json")), "run_dir": str(run.run_dir.path),
+                "skipped": False, "reports": reports}
+    finally:
+        torch.set_num_threads(threads)
+
+
+# -- shared steps ----------------------------------------------------------------------------------
+def _dataset(run: _Run):
+    """Make sure the play data exists (the pipeline's collect stage), then read it."""
+    from skilltree.data.minari_io import load_dataset
+    from skilltree.pipeline import run_collect
+
+    if run.cfg.dataset is not None or not run.run_dir.is_done(
+            "collect", run.cfg.stage_fingerprint("collect")):
+        run_collect(run.cfg)
+    try:
+        return load_dataset(run.cfg.dataset_ref())
+    except FileNotFoundError:
+        raise SkillTreeError(f"dataset '{run.cfg.dataset_ref()}' not found under the dataset "
+                             "root") from None
+
+
+def _evaluate(run: _Run, policies: list[tuple[str, Callable[[int], tuple[Selector, torch.Tensor]],
+                                              Callable, int, int | None]]) -> dict[str, Any]:
+    """The final table, as `skilltree evaluate` computes it: same env, start states, episodes.
+
+    Each policy is (name, make_selector(num_envs) -> (select, codebook), decode, horizon, leaves).
+    """
+    started = time.perf_counter()
+    cfg, ecfg = run.cfg, run.cfg.evaluate
+    seed = cfg.seed + ecfg.seed_offset
+    env = run.env(ecfg.num_envs, seed)
+    tasks = cfg.preset.tasks
+    rows: list[PolicyResult] = []
+    for name, make_selector, decode, horizon, leaves in policies:
+        select, codebook = make_selector(env.num_envs)
+        rows.append(evaluate_policy(name, select, env, decode, codebook, tasks, ecfg.episodes,
+                                    seed, horizon, leaves))
+    title = f"{TITLES[run.name]}: {cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
+    results = {"method": run.name, "env": cfg.preset.env_id, "tasks": list(tasks),
+               "seed": cfg.seed, "dataset_id": cfg.dataset_ref(), "episodes": ecfg.episodes,
+               "rows": [r.to_dict() for r in rows]}
+    write_json(run.run_dir.file("results.json"), results)
+    write_text(run.run_dir.file("results.md"), results_table(rows, tasks, title))
+    run.mark("evaluate", started)
+    return results
+
+
+def _gaussian_selector(policy: Any, normalize: Callable, scale: float, mode: str, seed: int
+                       ) -> Callable[[int], tuple[Selector, torch.Tensor]]:
+    def make(num_envs: int) -> tuple[Selector, torch.Tensor]:
+        rng = np.random.default_rng(seed)
+        select = ContinuousSelector(
+            lambda obs: gaussian_act(policy, normalize, scale, obs, mode, rng), num_envs,
+            policy.out_dim)
+        return select, select.table
+    return make
+
+
+# -- spirl ---------------------------------------------------------------------------------------
+def _spirl_paths(run_dir: RunDir) -> tuple[Any, Any]:
+    return run_dir.checkpoints / "spirl_skill_model", run_dir.checkpoints / "spirl_policy"
+
+
+def _spirl_pretrained(run: _Run, data: Any) -> SpirlSkillModel:
+    model_path, _ = _spirl_paths(run.run_dir)
+    if run.done("spirl_pretrain"):
+        return SpirlSkillModel.load(model_path)
+    started = time.perf_counter()
+    pcfg = replace(run.cfg.pretrain, seed=run.cfg.seed)
+    model, summary = pretrain_spirl(pcfg, run.bcfg.spirl, data.episodes, data.feature_names,
+                                    run.run_dir, progress=run.cfg.progress)
+    model.save(model_path)
+    write_json(run.run_dir.file("spirl_pretrain.json"), summary)
+    run.mark("spirl_pretrain", started)
+    return model
+
+
+def _run_spirl(run: _Run) -> dict[str, Any]:
+    reports: dict[str, Any] = {}
+    data = _dataset(run)
+    model = _spirl_pretrained(run, data)
+    _, policy_path = _spirl_paths(run.run_dir)
+    scfg = run.bcfg.spirl
+    if not run.done("train"):
+        started = time.perf_counter()
+        tcfg = spirl_train_config(run.cfg.train, scfg, run.cfg.seed)
+        seed_everything(tcfg.seed)
+        agent = SquashedGaussianSAC(model.prior, model.normalize_obs, tcfg, scfg.action_range,
+                                    prior=model.prior, seed=tcfg.seed + 4)
+        replay = ActionReplay(tcfg.replay_capacity, model.config.obs_dim,
+                              model.config.latent_dim, seed=tcfg.seed + 2)
+        learner = ContinuousLearner(agent, model.decode, model.config.horizon, replay)
+        reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
+                                        progress=run.cfg.progress)
+        save_policy(policy_path, agent.policy, scfg.action_range)
+        write_json(run.run_dir.file("train.json"), reports["train"])
+        run.mark("train", started)
+    policy, scale, _ = load_policy(policy_path)
+    seed = run.cfg.seed + run.cfg.evaluate.seed_offset
+    h = model.config.horizon
+    reports["evaluate"] = _evaluate(run, [
+        ("SPiRL", _gaussian_selector(policy, model.normalize_obs, scale, "sample", seed),
+         model.decode, h, None),
+        ("SPiRL (deterministic)",
+         _gaussian_selector(policy, model.normalize_obs, scale, "deterministic", seed),
+         model.decode, h, None),
+    ])
+    return reports
+
+
+# -- vq-spirl ------------------------------------------------------------------------------------
+def _vq_skill_model(run: _Run) -> tuple[Any, str]:
+    """SkillTree's Stage-1 model: from the SkillTree run directory if it finished there under
+    this configuration, else trained in the baseline's directory by the pipeline's stage."""
+    from skilltree.models.skill_model import SkillModel
+    from skilltree.pipeline import run_pretrain
+    from skilltree.pretrain import FINAL_MODEL_NAME
+
+    fp = run.cfg.stage_fingerprint("pretrain")  # independent of the run directory's name
+    source = RunDir(run.base.run_dir_path)
+    if not source.is_done("pretrain", fp):
+        source = run.run_dir
+        if not source.is_done("pretrain", fp):
+            run_pretrain(run.cfg)
+    return SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval(), str(source.path)
+
+
+def _run_vq_spirl(run: _Run) -> dict[str, Any]:
+    reports: dict[str, Any] = {}
+    data = _dataset(run)
+    model, source = _vq_skill_model(run)
+    reports["skills_from"] = source
+    ck = run.run_dir.checkpoints
+    prior_path, policy_path, codebook_path = (ck / "vq_spirl_prior", ck / "vq_spirl_policy",
+                                              ck / "vq_spirl_codebook.safetensors")
+    vcfg = run.bcfg.vq_spirl
+    if not run.done("prior"):
+        started = time.perf_counter()
+        prior, report = fit_mlp_prior(model, data.episodes, vcfg,
+                                      replace(run.cfg.pretrain, seed=run.cfg.seed), run.run_dir,
+                                      seed=run.cfg.seed)
+        prior.save(prior_path)
+        write_json(run.run_dir.file("prior.json"), {**report, "skills_from": source})
+        reports["prior"] = report
+        run.mark("prior", started)
+    prior = MLPSkillPrior.load(prior_path)
+    if not run.done("train"):
+        started = time.perf_counter()
+        tcfg = replace(run.cfg.train, delta=vcfg.delta, seed=run.cfg.seed)
+        seed_everything(tcfg.seed)
+        agent = MLPSkillSAC(model, prior, tcfg)
+        replay = ReplayBuffer(tcfg.replay_capacity, model.config.obs_dim, seed=tcfg.seed + 2)
+        learner = DiscreteLearner(agent, model.decode, model.config.horizon, replay)
+        reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
+                                        progress=run.cfg.progress)
+        agent.policy.save(policy_path)
+        save_tensors(codebook_path, {"codebook": agent.codebook.detach()})
+        write_json(run.run_dir.file("train.json"), {**reports["train"], "skills_from": source})
+        run.mark("train", started)
+    policy = MLPSkillPrior.load(policy_path)
+    codebook = load_tensors(codebook_path)["codebook"]
+    seed = run.cfg.seed + run.cfg.evaluate.seed_offset
+    h = model.config.horizon
+
+    def discrete(net: MLPSkillPrior, routing: str, cb: torch.Tensor):
+        from skilltree.rl.rollout import tree_selector
+
+        return lambda n: (tree_selector(net, model.normalize_obs, routing,
+                                        np.random.default_rng(seed)), cb)
+
+    reports["evaluate"] = _evaluate(run, [
+        ("VQ-SPiRL prior (reference)", discrete(prior, "sample", model.codebook.detach()),
+         model.decode, h, None),
+        ("VQ-SPiRL", discrete(policy, "sample", codebook), model.decode, h, None),
+        ("VQ-SPiRL (greedy)", discrete(policy, "argmax", codebook), model.decode, h, None),
+    ])
+    return reports
+
+
+# -- bc-sac --------------------------------------------------------------------------------------
+def _run_bc_sac(run: _Run) -> dict[str, Any]:
+    reports: dict[str, Any] = {}
+    data = _dataset(run)
+    ck = run.run_dir.checkpoints
+    bc_path, policy_path = ck / "bc_policy", ck / "bc_sac_policy"
+    bcfg = run.bcfg.bc_sac
+    if not run.done("bc"):
+        started = time.perf_counter()
+        policy, normalizer, report = fit_bc(data.episodes, bcfg, run.cfg.pretrain.val_fraction,
+                                            run.cfg.seed, run.run_dir)
+        save_policy(bc_path, policy, 1.0, normalizer)
+        write_json(run.run_dir.file("bc.json"), report)
+        reports["bc"] = report
+        run.mark("bc", started)
+    bc_policy, _, normalizer = load_policy(bc_path)
+    if not run.done("train"):
+        started = time.perf_counter()
+        tcfg = bc_sac_train_config(run.cfg.train, bcfg, bc_policy.out_dim, run.cfg.seed)
+        seed_everything(tcfg.seed)
+        agent = SquashedGaussianSAC(bc_policy, normalizer, tcfg, 1.0, prior=None,
+                                    seed=tcfg.seed + 4)
+        replay = ActionReplay(tcfg.replay_capacity, bc_policy.in_dim, bc_policy.out_dim,
+                              seed=tcfg.seed + 2)
+        learner = ContinuousLearner(agent, identity_decode, 1, replay)
+        reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
+                                        progress=run.cfg.progress)
+        save_policy(policy_path, agent.policy, 1.0, normalizer)
+        write_json(run.run_dir.file("train.json"), reports["train"])
+        run.mark("train", started)
+    policy, _, normalizer = load_policy(policy_path)
+    seed = run.cfg.seed + run.cfg.evaluate.seed_offset
+    reports["evaluate"] = _evaluate(run, [
+        ("BC (before SAC)", _gaussian_selector(bc_policy, normalizer, 1.0, "deterministic", seed),
+         identity_decode, 1, None),
+        ("BC+SAC", _gaussian_selector(policy, normalizer, 1.0, "sample", seed),
+         identity_decode, 1, None),
+        ("BC+SAC (deterministic)",
+         _gaussian_selector(policy, normalizer, 1.0, "deterministic", seed), identity_decode, 1,
+         None),
+    ])
+    return reports
+
+
+# -- cart ----------------------------------------------------------------------------------------
+def _run_cart(run: _Run) -> dict[str, Any]:
+    reports: dict[str, Any] = {}
+    teacher_run = _make_run(run.base, run.bcfg, "spirl")
+    if not teacher_run.done("train"):
+        run_baseline(run.base, "spirl", run.bcfg)
+    teacher_model = SpirlSkillModel.load(_spirl_paths(teacher_run.run_dir)[0])
+    teacher, scale, _ = load_policy(_spirl_paths(teacher_run.run_dir)[1])
+    teacher_steps = int(read_json(teacher_run.run_dir.file("train.json"))["env_steps"])
+    cart_path = run.run_dir.checkpoints / "cart.json"
+    ccfg, cfg = run.bcfg.cart, run.cfg
+    if not run.done("cart"):
+        started = time.perf_counter()
+        seed = cfg.seed + 20_000
+        rng = np.random.default_rng(seed + 1)
+        data = record_teacher(
+            run.env(cfg.evaluate.num_envs, seed),
+            lambda obs: gaussian_act(teacher, teacher_model.normalize_obs, scale, obs, "sample",
+                                     rng),
+            teacher_model.decode, teacher_model.config.horizon, ccfg.episodes, seed)
+        save_tensors(run.run_dir.checkpoints / "cart_teacher_data.safetensors", {
+            "states": data.states, "actions": data.actions,
+            "trajectory_ids": data.trajectory_ids, "completed": data.completed})
+        cart, report = fit_cart(data, ccfg, cfg.seed)
+        cart.save(cart_path)
+        report |= {"teacher_run_dir": str(teacher_run.run_dir.path),
+                   "teacher_env_steps": teacher_steps, "imitation_env_steps": len(data.states)}
+        # The curve point: Stage 2's in-training evaluation protocol, at the env steps behind it.
+        tcfg = run.train_config(cfg.train)
+        learner = _CartLearner(cart)
+        result = evaluate_modes(learner, run.env(tcfg.num_envs, tcfg.seed + 1_000_003),
+                                tcfg.eval_episodes, tcfg.seed + 7_919)
+        with MetricsLogger(run.run_dir, "train") as logger:
+            logger.truncate_after(-1)
+            _log_eval(logger, teacher_steps + len(data.states), result)
+        report["eval"] = result
+        write_json(run.run_dir.file("cart.json"), report)
+        reports["cart"] = report
+        run.mark("cart", started)
+    cart = CartPolicy.load(cart_path)
+    reports["evaluate"] = _evaluate(run, [("CART", _CartLearner(cart).make_selector,
+                                           identity_decode, 1, cart.n_leaves)])
+    return reports
+
+
+class _CartLearner:
+    """The CART acting on raw actions every env step, in the `OnlineLearner` evaluation shape."""
+
+    decode = staticmethod(identity_decode)
+    horizon = 1
+    eval_modes = {"": "tree"}
+
+    def __init__(self, cart: CartPolicy):
+        self.cart = cart
+
+    def make_selector(self, num_envs: int) -> tuple[Selector, torch.Tensor]:
+        select = ContinuousSelector(self.cart.predict, num_envs, self.cart.n_outputs_)
+        return select, select.table
+
+    def selector(self, mode: str, num_envs: int, rng: np.random.Generator
+                 ) -> tuple[Selector, torch.Tensor]:
+        return self.make_selector(num_envs)
