@@ -57,7 +57,7 @@ from skilltree.rl import losses
 from skilltree.rl.critic import mlp, polyak_update
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector
-from skilltree.rl.sac import TrainConfig
+from skilltree.rl.sac import TrainConfig, frozen
 from skilltree.runs import MetricsLogger, RunDir
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -390,18 +390,6 @@ def _bar(enabled: bool, description: str, total: int) -> Iterator[Callable[[str]
 
 
 # -- 3. SAC over a tanh-squashed Gaussian --------------------------------------------------------
-@contextlib.contextmanager
-def _frozen(params: Sequence[nn.Parameter]) -> Iterator[None]:
-    """Stop gradients into `params` (but not through the ops that use them)."""
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
-
-
 class SquashedGaussianSAC(nn.Module):
     """SAC with z = scale * tanh(u), twin Q(s, z) MLP critics and a KL (or entropy) regulariser.
 
@@ -488,7 +476,7 @@ class SquashedGaussianSAC(nn.Module):
 
         z, log_pi = self.sample(obs)
         d = self.divergence(obs, z, log_pi)
-        with _frozen(self._critic_params):
+        with frozen(self._critic_params):
             q_pi = self.q_values(self.critic, obs, z)
             policy_loss = (alpha * d - q_pi).mean()
             self.policy_opt.zero_grad(set_to_none=True)

@@ -33,7 +33,7 @@ import contextlib
 import copy
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -137,7 +137,7 @@ EnvFactory = Callable[[int, int], VectorEnv]
 
 
 @contextlib.contextmanager
-def _frozen(params: list[nn.Parameter]) -> Iterator[None]:
+def frozen(params: Sequence[nn.Parameter]) -> Iterator[None]:
     """Temporarily stop gradients into ``params`` (but not through the ops that use them)."""
     for p in params:
         p.requires_grad_(False)
@@ -231,7 +231,7 @@ class SkillSAC(nn.Module):
         # gradient and let dQ/dZ flow through the code networks psi only.
         with torch.no_grad():
             trunk1, trunk2 = self.critic.q1.phi(b["obs"]), self.critic.q2.phi(b["obs"])
-        with _frozen(self._critic_params):
+        with frozen(self._critic_params):
             q1_pi = self.critic.q1.combine(trunk1, self.codebook)
             q2_pi = self.critic.q2.combine(trunk2, self.codebook)
             policy_loss = losses.policy_loss(log_pi, log_prior, torch.minimum(q1_pi, q2_pi), alpha)
