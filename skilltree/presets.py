@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from skilltree.envs.tasks import MKBL, MLSH
 from skilltree.errors import SkillTreeError
 
 
@@ -51,7 +52,7 @@ PRESETS: dict[str, EnvPreset] = {
         family="minikitchen",
         env_id="MiniKitchen-MKBL-v0",
         play_env_id="MiniKitchen-v0",
-        tasks=("microwave", "kettle", "bottom burner", "light switch"),
+        tasks=MKBL,
         max_episode_steps=280,
         overrides=_MINIKITCHEN_COMMON,
     ),
@@ -60,7 +61,7 @@ PRESETS: dict[str, EnvPreset] = {
         family="minikitchen",
         env_id="MiniKitchen-MLSH-v0",
         play_env_id="MiniKitchen-v0",
-        tasks=("microwave", "light switch", "slide cabinet", "hinge cabinet"),
+        tasks=MLSH,
         max_episode_steps=280,
         overrides=_MINIKITCHEN_COMMON,
     ),
