@@ -39,9 +39,10 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
     "pretrain": {"num_skills": 16},
     # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
     # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
-    # in the 5-minute budget; the tree learns too slowly at the authors' 3e-4 (KL ~0.02 after 80k
-    # steps), so the preset uses 1e-3 and starts alpha lower.
-    "train": {"delta": 1.5, "total_env_steps": 100_000, "critic_layers": 2, "policy_lr": 1e-3,
+    # in the budget. The soft tree learns slowly at the authors' 3e-4: measured ACS on MKBL after
+    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2,
+    # and 2.5 at 3e-2 after 100k (less stable); the preset uses 1e-2 and starts alpha lower.
+    "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 1e-2,
               "alpha_init": 0.1, "eval_every": 25_000, "checkpoint_every": 25_000},
     "distill": {"dc_threshold": 2},
 }
@@ -74,7 +75,7 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {
         "collect": {"episodes": 12},
         "pretrain": {"steps": 20, "batch_size": 32, "val_windows": 256, "eval_every": 10,
-                     "checkpoint_every": 10, "log_every": 10},
+                     "checkpoint_every": 10, "log_every": 10, "prior_refit_steps": 20},
         "train": {"total_env_steps": 1600, "num_envs": 4, "warmup_transitions": 32,
                   "batch_size": 32, "eval_every": 800, "eval_episodes": 4,
                   "checkpoint_every": 800, "log_every": 400},
@@ -83,7 +84,7 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         "explain": {"episodes_per_skill": 1, "label_windows": 500},
     },
     "small": {
-        "pretrain": {"steps": 1500},
+        "pretrain": {"steps": 1500, "prior_refit_steps": 1000},
         "train": {"total_env_steps": 30_000, "eval_every": 10_000, "checkpoint_every": 10_000},
         "distill": {"episodes": 300},
     },

@@ -96,6 +96,15 @@ class PretrainConfig:
     """Decoder normalisation; 'layer' behaves identically in training and execution."""
     prior_depth: int = 6
     """Depth of the soft-decision-tree skill prior (paper: 6)."""
+    prior_refit_steps: int = 3000
+    """Extra steps, after the joint training, that fit the tree prior alone to the FINAL
+    encoder's code index of every training window (0 = off). The objective is the joint one's
+    prior term (cross entropy, no gradient into the encoder), but with fixed labels and a
+    higher learning rate: during joint training the labels move and a soft tree at the model's
+    1e-3 learns slowly. Measured on MiniKitchen (3000-step skill model): held-out prior accuracy
+    0.26 after joint training, 0.42 after the refit; a 3x256 MLP reaches 0.56."""
+    prior_refit_lr: float = 3e-2
+    """Adam learning rate of the prior refit (measured 1e-3: 0.34, 1e-2: 0.40, 3e-2: 0.42)."""
     beta: float = 0.25
     """Commitment-loss weight (paper: 0.25)."""
     dead_after: int = 100
@@ -458,10 +467,14 @@ def _pretrain(
             bar.stop()
         logger.close()
 
-    elapsed = time.perf_counter() - t0
-    if not last_val:  # resumed a run that had already finished
-        last_val = evaluate_windows(model, val_obs, val_act)
     model.eval()
+    refit = refit_prior(model, train_eps, val_eps, config)
+    if refit:  # logged after the joint steps; a resume truncates back to `steps` and redoes it
+        with MetricsLogger(run_dir, STAGE) as refit_logger:
+            refit_logger.log(config.steps + config.prior_refit_steps, refit, prefix="prior_refit/")
+    elapsed = time.perf_counter() - t0
+    if not last_val or refit:  # resumed a finished run, or the prior changed
+        last_val = evaluate_windows(model, val_obs, val_act)
     final_prefix = run_dir.checkpoints / FINAL_MODEL_NAME
     model.save(final_prefix)
     summary = {
@@ -476,11 +489,68 @@ def _pretrain(
         "skipped_short_episodes": len(sampler.skipped_episodes_),
         "revived_codes_total": ts.revived_total,
         "codes_used": last_val["codes_used"],
+        **{f"prior_refit_{key}": v for key, v in refit.items()},
         **{f"val_{key}": v for key, v in last_val.items()},
         **meta,
     }
     write_json(run_dir.file("pretrain_summary.json"), summary)
     return summary
+
+
+@torch.no_grad()
+def window_labels(model: SkillModel, episodes: Sequence[Episode], chunk: int = 4096
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """First state (raw) and encoder code index of EVERY full window of `episodes`."""
+    h = model.config.horizon
+    sampler = WindowSampler([ep for ep in episodes if ep.length >= h], h)
+    states, labels = [], []
+    for lo in range(0, sampler.num_windows, chunk):
+        obs, act = sampler.gather(np.arange(lo, min(lo + chunk, sampler.num_windows)))
+        labels.append(model.skill_index(torch.from_numpy(obs), torch.from_numpy(act)).numpy())
+        states.append(obs[:, 0])
+    return np.concatenate(states), np.concatenate(labels)
+
+
+def refit_prior(model: SkillModel, train_eps: Sequence[Episode], val_eps: Sequence[Episode],
+                config: PretrainConfig) -> dict[str, float]:
+    """Fit ``model.prior`` alone to the frozen encoder's labels; return accuracies before/after.
+
+    Deterministic given the model and the config (its own seeded generators), so a resumed
+    run that re-enters here from the final checkpoint reproduces it exactly. Only the prior's
+    parameters change.
+    """
+    if config.prior_refit_steps <= 0:
+        return {}
+    x_raw, y_np = window_labels(model, train_eps)
+    x = model.normalize_obs(torch.from_numpy(x_raw)).detach()
+    y = torch.from_numpy(y_np)
+    sets = [("train", x, y)]
+    if any(ep.length >= model.config.horizon for ep in val_eps):
+        vx_raw, vy = window_labels(model, val_eps)
+        sets.append(("val", model.normalize_obs(torch.from_numpy(vx_raw)).detach(),
+                     torch.from_numpy(vy)))
+
+    def accuracy() -> dict[str, float]:
+        with torch.no_grad():
+            return {name: float((model.prior.log_probs(sx).argmax(1) == sy).float().mean())
+                    for name, sx, sy in sets}
+
+    report = {f"{name}_acc_before": v for name, v in accuracy().items()}
+    prior = model.prior
+    prior.train()
+    opt = torch.optim.Adam(prior.parameters(), lr=config.prior_refit_lr)
+    rng = np.random.default_rng(config.seed + 5)
+    with torch.enable_grad():
+        for _ in range(config.prior_refit_steps):
+            idx = torch.from_numpy(rng.integers(0, len(y), size=config.batch_size))
+            loss = torch.nn.functional.nll_loss(prior.log_probs(x[idx]), y[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    prior.zero_grad(set_to_none=True)
+    prior.eval()
+    report |= {f"{name}_acc_after": v for name, v in accuracy().items()}
+    return report
 
 
 def _decoder_steps(rng: np.random.Generator, config: PretrainConfig) -> torch.Tensor | None:

@@ -1,4 +1,4 @@
-"""End to end: `skilltree run` at the tiny budget, stage-level resume, and stale-artifact refusal."""
+"""End to end: `skilltree run` at the tiny budget, stage-level resume, stale-artifact refusal."""
 
 import json
 

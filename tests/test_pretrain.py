@@ -100,6 +100,7 @@ def tiny(**kw) -> PretrainConfig:
         seed=3,
         lr_schedule="constant",
         decoder_steps=0,
+        prior_refit_steps=20,
     )
     return PretrainConfig(**{**base, **kw})
 
@@ -140,6 +141,29 @@ def test_pretrain_writes_model_metrics_and_checkpoint(tmp_path) -> None:
     assert (run.checkpoints / "pretrain" / "latest.json").exists()
     assert len(list((run.checkpoints / "pretrain").glob("step_*"))) == 1
     assert (run.path / "pretrain_summary.json").exists()
+
+
+def test_prior_refit_raises_prior_accuracy_and_touches_only_the_prior(tmp_path) -> None:
+    eps = episodes(40)
+    run = RunDir(tmp_path / "run")
+    cfg = tiny(steps=60, prior_refit_steps=0)
+    pretrain(cfg, eps, None, run, resume=False, progress=False)
+    model = SkillModel.load(run.checkpoints / pt.FINAL_MODEL_NAME)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    train_eps, val_eps = pt.split_by_trajectory(eps, cfg.val_fraction, cfg.seed)
+    report = pt.refit_prior(model, train_eps, val_eps, tiny(prior_refit_steps=300,
+                                                            prior_refit_lr=3e-2))
+    assert report["train_acc_after"] > report["train_acc_before"] + 0.05
+    assert report["train_acc_after"] > 0.6  # four well-separated sides: a depth-2 tree fits
+    assert set(report) == {"train_acc_before", "train_acc_after", "val_acc_before",
+                           "val_acc_after"}
+    for name, value in model.state_dict().items():
+        assert torch.equal(value, before[name]) != name.startswith("prior."), name
+    # The labels are the frozen encoder's: recomputing them gives the same indices.
+    x, y = pt.window_labels(model, train_eps)
+    assert x.shape == (len(y), 2) and torch.equal(
+        torch.from_numpy(y), torch.from_numpy(pt.window_labels(model, train_eps)[1]))
+    assert pt.refit_prior(model, train_eps, val_eps, tiny(prior_refit_steps=0)) == {}
 
 
 def test_training_reduces_reconstruction_error(tmp_path) -> None:

@@ -18,7 +18,8 @@ only re-reads its results. An interrupted RL stage restarts from scratch (no mid
   over z with KL to the prior (delta 5, z = 2 tanh(u)).
 - ``vq-spirl``: SkillTree's VQ skill model (REUSED from the SkillTree run directory
   ``cfg.run_dir_path`` when its pretrain stage finished under the same configuration, otherwise
-  trained here by the pipeline's own `run_pretrain`), an MLP prior, `MLPSkillSAC` (delta 1.5).
+  trained here by the pipeline's own `run_pretrain`), an MLP prior,
+  `SkillSAC` with an MLP policy (delta 1.5).
 - ``bc-sac``: `fit_bc`, then flat `SquashedGaussianSAC` without prior on raw actions.
 - ``cart``: imitates the SPiRL agent of the SAME configuration and seed, REUSING the ``spirl``
   run directory (``<run name>-spirl``) when its RL stage is done there, otherwise running the
@@ -54,7 +55,6 @@ from skilltree.baselines.spirl import (
 from skilltree.baselines.vq_spirl import (
     DiscreteLearner,
     MLPSkillPrior,
-    MLPSkillSAC,
     VQSpirlConfig,
     fit_mlp_prior,
 )
@@ -63,7 +63,7 @@ from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
 from skilltree.io import load_tensors, read_json, save_tensors, write_json, write_text
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import HierarchicalCollector, Selector, run_episodes, summarize
-from skilltree.rl.sac import TrainConfig
+from skilltree.rl.sac import SkillSAC, TrainConfig
 from skilltree.runs import MetricsLogger, RunDir, fingerprint
 from skilltree.seeding import seed_everything
 
@@ -474,7 +474,7 @@ def _run_vq_spirl(run: _Run) -> dict[str, Any]:
         started = time.perf_counter()
         tcfg = replace(run.cfg.train, delta=vcfg.delta, seed=run.cfg.seed)
         seed_everything(tcfg.seed)
-        agent = MLPSkillSAC(model, prior, tcfg)
+        agent = SkillSAC(model, tcfg, prior=prior)
         replay = ReplayBuffer(tcfg.replay_capacity, model.config.obs_dim, seed=tcfg.seed + 2)
         learner = DiscreteLearner(agent, model.decode, model.config.horizon, replay)
         reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,

@@ -10,14 +10,14 @@ only the prior and the policy are MLPs instead of soft decision trees.
   encoder's code index of every training window (same trajectory split as Stage 1). In Stage 1
   the tree prior's loss never reaches the encoder either, so the objective is the same; the
   labels are those of the final encoder rather than of the encoder as it trained.
-- Policy and learner: `MLPSkillSAC` is `SkillSAC` with the tree prior and policy swapped for
-  copies of the MLP prior (`SkillSAC` only needs ``log_probs`` from them, and the selectors only
-  ``probs``). Everything else (critics, codebook fine-tuning, the update) is `SkillSAC`'s.
+- Policy and learner: `SkillSAC(model, config, prior=mlp_prior)`: the frozen prior and the
+  initial policy are copies of the MLP prior (`SkillSAC` only needs ``log_probs`` from them, and
+  the selectors only ``probs``). Everything else (critics, codebook fine-tuning and its trust
+  region, the update) is the same code as SkillTree's.
 """
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,15 +29,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from skilltree.data.episode import Episode
-from skilltree.data.windows import WindowSampler, split_by_trajectory
+from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import ArtifactError, DatasetError
 from skilltree.io import load_tensors, read_json, save_tensors, write_json
 from skilltree.models.skill_model import SkillModel
-from skilltree.pretrain import PretrainConfig
+from skilltree.pretrain import PretrainConfig, window_labels
 from skilltree.rl.critic import mlp
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector, tree_selector
-from skilltree.rl.sac import SkillSAC, TrainConfig
+from skilltree.rl.sac import SkillSAC
 from skilltree.runs import MetricsLogger, RunDir
 
 
@@ -102,20 +102,6 @@ class MLPSkillPrior(nn.Module):
         return net.eval()
 
 
-@torch.no_grad()
-def window_labels(model: SkillModel, episodes: Sequence[Episode], chunk: int = 4096
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """First state (raw) and frozen-encoder code index of EVERY window of `episodes`."""
-    h = model.config.horizon
-    sampler = WindowSampler([ep for ep in episodes if ep.length >= h], h)
-    states, labels = [], []
-    for lo in range(0, sampler.num_windows, chunk):
-        obs, act = sampler.gather(np.arange(lo, min(lo + chunk, sampler.num_windows)))
-        labels.append(model.skill_index(torch.from_numpy(obs), torch.from_numpy(act)).numpy())
-        states.append(obs[:, 0])
-    return np.concatenate(states), np.concatenate(labels)
-
-
 def fit_mlp_prior(model: SkillModel, episodes: Sequence[Episode], config: VQSpirlConfig,
                   pretrain: PretrainConfig, run_dir: RunDir, seed: int,
                   stage: str = "prior") -> tuple[MLPSkillPrior, dict[str, Any]]:
@@ -173,32 +159,8 @@ def fit_mlp_prior(model: SkillModel, episodes: Sequence[Episode], config: VQSpir
     return prior.eval(), report
 
 
-class MLPSkillSAC(SkillSAC):
-    """`SkillSAC` whose prior (frozen) and policy are copies of an `MLPSkillPrior`.
-
-    `SkillSAC.__init__` builds tree copies of ``skill_model.prior``; they are replaced here and
-    the policy optimiser is rebuilt over the MLP's parameters (plus the codebook when it is
-    fine-tuned), exactly as `SkillSAC` builds it for the tree. A `policy_factory` argument in
-    `SkillSAC` would make this subclass unnecessary.
-    """
-
-    def __init__(self, skill_model: SkillModel, prior: MLPSkillPrior, config: TrainConfig):
-        super().__init__(skill_model, config)
-        if prior.n_classes != self.codebook.shape[0] or prior.in_features != \
-                self.prior.in_features:
-            raise ValueError(f"MLP prior ({prior.in_features} -> {prior.n_classes}) does not "
-                             f"match the skill model ({self.prior.in_features} -> "
-                             f"{self.codebook.shape[0]})")
-        self.prior = copy.deepcopy(prior).requires_grad_(False)
-        self.policy = copy.deepcopy(prior).requires_grad_(True)
-        params = list(self.policy.parameters())
-        if config.finetune_codebook:
-            params.append(self.codebook)
-        self.policy_opt = torch.optim.Adam(params, lr=config.policy_lr, foreach=True)
-
-
 class DiscreteLearner:
-    """What `train_online` needs, for an `MLPSkillSAC` acting through the skill decoder.
+    """What `train_online` needs, for a `SkillSAC` with an MLP policy acting through the decoder.
 
     Warm-up samples skills from the prior (as SkillTree's Stage 2), training from the policy;
     evaluation logs the sampled policy under ``eval/`` and its argmax under ``eval_greedy/``.
@@ -208,7 +170,7 @@ class DiscreteLearner:
     train_mode = "sample"
     eval_modes = {"": "sample", "greedy": "argmax"}
 
-    def __init__(self, agent: MLPSkillSAC, decode: Any, horizon: int, replay: ReplayBuffer):
+    def __init__(self, agent: SkillSAC, decode: Any, horizon: int, replay: ReplayBuffer):
         self.agent, self.decode, self.horizon, self.replay = agent, decode, horizon, replay
 
     def selector(self, mode: str, num_envs: int, rng: np.random.Generator

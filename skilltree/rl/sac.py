@@ -107,6 +107,16 @@ class TrainConfig:
     """Width of the critic's code network psi (one hidden layer)."""
     finetune_codebook: bool = True
     """Fine-tune the codebook through the policy loss (the decoder stays frozen)."""
+    codebook_lr: float = 1e-4
+    """Adam learning rate of the codebook when fine-tuned."""
+    codebook_radius: float = 0.25
+    """Trust region of fine-tuning: after every step each code is projected back into a ball
+    around its pretrained value whose radius is this fraction of the distance to its nearest
+    other pretrained code. Unconstrained, the policy loss drags codes toward wherever the
+    critic's code network extrapolates highest, far from anything the frozen decoder was
+    trained on, and the critic diverges (measured: Q ~ 1e8 within 60k env steps). Below 0.5 no
+    code can cross into another code's cell, so skill k keeps meaning skill k. 0 freezes the
+    codebook; inf removes the constraint."""
     eval_every: int = 50_000
     """Evaluate every this many env steps (and at the end)."""
     eval_episodes: int = 16
@@ -151,33 +161,48 @@ def frozen(params: Sequence[nn.Parameter]) -> Iterator[None]:
 class SkillSAC(nn.Module):
     """The learner: tree policy, frozen prior copy, trainable codebook, twin critics, alpha."""
 
-    def __init__(self, skill_model: SkillModelLike, config: TrainConfig):
+    def __init__(self, skill_model: SkillModelLike, config: TrainConfig,
+                 prior: nn.Module | None = None):
+        """``prior``: any module with ``log_probs(obs) -> (B, K)`` and ``probs``, ``in_features``
+        and ``n_classes`` (default: the skill model's tree prior). The policy starts as a copy of
+        it, so baselines swap the policy class by passing their own prior."""
         super().__init__()
         self.config = config
         self.normalize_obs = skill_model.normalize_obs
+        source = skill_model.prior if prior is None else prior
         # A frozen private copy: nothing Stage 2 does can change the skill model's prior.
-        self.prior = SoftDecisionTree.from_json(skill_model.prior.to_json()).requires_grad_(False)
-        self.policy = SoftDecisionTree.from_json(skill_model.prior.to_json())
+        self.prior = copy.deepcopy(source).requires_grad_(False)
+        self.policy = copy.deepcopy(source).requires_grad_(True)
         codebook = skill_model.codebook.detach().clone().float()
         self.codebook = nn.Parameter(codebook, requires_grad=config.finetune_codebook)
         num_skills, code_dim = codebook.shape
         if num_skills != self.prior.n_classes:
             raise SkillTreeError(f"codebook has {num_skills} codes but the prior predicts "
                                  f"{self.prior.n_classes} skills")
+        if self.prior.in_features != skill_model.prior.in_features:
+            raise SkillTreeError(f"prior reads {self.prior.in_features} features but the skill "
+                                 f"model's states have {skill_model.prior.in_features}")
+        if config.codebook_radius < 0:
+            raise SkillTreeError(f"train.codebook_radius must be >= 0, got "
+                                 f"{config.codebook_radius}")
+        # The trust region's centres and radii (buffers: saved and restored with the agent).
+        self.register_buffer("codebook_init", codebook.clone())
+        self.register_buffer("codebook_radii", config.codebook_radius
+                             * nearest_code_distance(codebook))
         obs_dim = self.prior.in_features
         self.critic = TwinCritic(obs_dim, code_dim, config.critic_hidden, config.critic_layers,
                                  config.critic_embed_dim, config.critic_code_hidden)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.alpha_init)))
 
-        policy_params = list(self.policy.parameters())
+        groups: list[dict[str, Any]] = [{"params": list(self.policy.parameters())}]
         if config.finetune_codebook:
-            policy_params.append(self.codebook)
+            groups.append({"params": [self.codebook], "lr": config.codebook_lr})
         # Cached parameter lists and foreach Adam: at these sizes an update is dominated by
         # per-tensor Python overhead, not by arithmetic.
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
-        self.policy_opt = torch.optim.Adam(policy_params, lr=config.policy_lr, foreach=True)
+        self.policy_opt = torch.optim.Adam(groups, lr=config.policy_lr, foreach=True)
         self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, foreach=True)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr)
 
@@ -185,6 +210,19 @@ class SkillSAC(nn.Module):
     def alpha(self) -> torch.Tensor:
         """The KL weight, detached: only its log is optimised (by `losses.alpha_loss`)."""
         return self.log_alpha.detach().exp()
+
+    @torch.no_grad()
+    def project_codebook(self) -> None:
+        """Pull every code back into its trust region around the pretrained code."""
+        offset = self.codebook - self.codebook_init
+        norm = offset.norm(dim=1, keepdim=True)
+        scale = torch.clamp(self.codebook_radii.unsqueeze(1) / norm.clamp_min(1e-12), max=1.0)
+        self.codebook.copy_(self.codebook_init + offset * scale)
+
+    def codebook_shift(self) -> torch.Tensor:
+        """Each code's displacement from its pretrained value over its trust radius, (K,)."""
+        offset = (self.codebook.detach() - self.codebook_init).norm(dim=1)
+        return offset / nearest_code_distance(self.codebook_init)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"policy": self.policy_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
@@ -238,6 +276,8 @@ class SkillSAC(nn.Module):
             self.policy_opt.zero_grad(set_to_none=True)
             policy_loss.backward()
         self.policy_opt.step()
+        if self.config.finetune_codebook:
+            self.project_codebook()
 
         # Alpha toward the target divergence.
         kl = losses.kl_to_prior(log_pi.detach(), log_prior)
@@ -257,6 +297,7 @@ class SkillSAC(nn.Module):
             "charts/q_taken": float(q_taken[0].detach().mean()),
             "charts/q_policy": float((log_pi.detach().exp() * q1_pi.detach()).sum(1).mean()),
             "charts/target": float(target.mean()),
+            "charts/codebook_shift": float(self.codebook_shift().max()),
         }
 
     # -- persistence ----------------------------------------------------------------------------
@@ -277,6 +318,13 @@ class SkillSAC(nn.Module):
             module.load_state_dict(sd)
         self.codebook.copy_(tensors["codebook"])
         self.log_alpha.copy_(tensors["log_alpha"])
+
+
+def nearest_code_distance(codebook: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance from each code to its nearest other code, (K,)."""
+    dist = torch.cdist(codebook, codebook)
+    dist.fill_diagonal_(float("inf"))
+    return dist.min(dim=1).values
 
 
 # -- optimiser state, pickle-free ---------------------------------------------------------------

@@ -1,5 +1,5 @@
 """BC+SAC and VQ-SPiRL pieces: behaviour cloning learns a known policy, the flat SAC settings,
-the MLP prior fit, and `MLPSkillSAC` training an MLP policy with SkillSAC's update."""
+the MLP prior fit, and `SkillSAC(prior=mlp)` training an MLP policy with SkillSAC's update."""
 
 from __future__ import annotations
 
@@ -13,13 +13,14 @@ import torch
 
 from skilltree.baselines import bc_sac, cart, runner, spirl, vq_spirl
 from skilltree.baselines.bc_sac import BCSACConfig, bc_sac_train_config, fit_bc, identity_decode
-from skilltree.baselines.vq_spirl import MLPSkillPrior, MLPSkillSAC, VQSpirlConfig, fit_mlp_prior
+from skilltree.baselines.vq_spirl import MLPSkillPrior, VQSpirlConfig, fit_mlp_prior
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
+from skilltree.errors import SkillTreeError
 from skilltree.models.skill_model import SkillModel, SkillModelConfig
 from skilltree.pretrain import PretrainConfig
 from skilltree.rl.replay import Batch
-from skilltree.rl.sac import TrainConfig
+from skilltree.rl.sac import SkillSAC, TrainConfig
 from skilltree.runs import RunDir
 
 W = np.array([[1.5, -1.0], [0.5, 2.0], [-1.0, 0.0]], dtype=np.float32)
@@ -118,9 +119,8 @@ def test_mlp_skill_sac_trains_the_mlp_policy_with_skillsac_update() -> None:
     before = {k: v.clone() for k, v in model.state_dict().items()}
     torch.manual_seed(1)
     prior = MLPSkillPrior(3, 4, hidden=8, layers=1)
-    agent = MLPSkillSAC(model, prior, TrainConfig(critic_hidden=16, critic_layers=1,
-                                                  critic_embed_dim=4, critic_code_hidden=4,
-                                                  skill_horizon=5))
+    agent = SkillSAC(model, TrainConfig(critic_hidden=16, critic_layers=1, critic_embed_dim=4,
+                                        critic_code_hidden=4, skill_horizon=5), prior=prior)
     assert isinstance(agent.policy, MLPSkillPrior) and isinstance(agent.prior, MLPSkillPrior)
     opt_params = {id(p) for g in agent.policy_opt.param_groups for p in g["params"]}
     assert opt_params == {id(p) for p in [*agent.policy.parameters(), agent.codebook]}
@@ -138,5 +138,7 @@ def test_mlp_skill_sac_trains_the_mlp_policy_with_skillsac_update() -> None:
     assert all(torch.equal(a, b) for a, b in zip(agent.prior.parameters(), prior.parameters(),
                                                  strict=True))
     assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
-    with pytest.raises(ValueError, match="does not match"):
-        MLPSkillSAC(model, MLPSkillPrior(3, 5, hidden=8, layers=1), TrainConfig(skill_horizon=5))
+    with pytest.raises(SkillTreeError, match="codebook has 4 codes but the prior predicts 5"):
+        SkillSAC(model, TrainConfig(skill_horizon=5), prior=MLPSkillPrior(3, 5, hidden=8, layers=1))
+    with pytest.raises(SkillTreeError, match="prior reads 2 features"):
+        SkillSAC(model, TrainConfig(skill_horizon=5), prior=MLPSkillPrior(2, 4, hidden=8, layers=1))

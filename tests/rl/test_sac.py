@@ -13,7 +13,13 @@ from skilltree.io import load_tensors, read_json
 from skilltree.rl import losses
 from skilltree.rl.replay import Batch
 from skilltree.rl.rollout import run_episodes, summarize, tree_selector
-from skilltree.rl.sac import SkillSAC, TrainConfig, load_trained_policy, train
+from skilltree.rl.sac import (
+    SkillSAC,
+    TrainConfig,
+    load_trained_policy,
+    nearest_code_distance,
+    train,
+)
 from skilltree.runs import RunDir, read_metrics
 
 SMALL = dict(batch_size=16, critic_hidden=32, critic_layers=2, critic_embed_dim=8,
@@ -82,6 +88,38 @@ def test_codebook_frozen_when_finetuning_is_off(fake_skill_model) -> None:
         agent.update(_random_batch(32, 3, 4, 2, seed))
     assert torch.equal(agent.codebook.detach(), codebook) and agent.codebook.grad is None
     assert all(p is not agent.codebook for g in agent.policy_opt.param_groups for p in g["params"])
+
+
+def test_nearest_code_distance_by_hand() -> None:
+    codes = torch.tensor([[0.0, 0.0], [3.0, 4.0], [0.0, 1.0]])
+    assert torch.allclose(nearest_code_distance(codes), torch.tensor([1.0, 18**0.5, 1.0]))
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.1, 0.4])
+def test_codebook_stays_inside_its_trust_region(fake_skill_model, radius) -> None:
+    # A huge codebook learning rate would throw the codes far away in a few steps; the
+    # projection must keep every code within radius x its nearest-neighbour distance.
+    _, agent = _agent(fake_skill_model, codebook_lr=10.0, codebook_radius=radius)
+    init = agent.codebook.detach().clone()
+    limit = radius * nearest_code_distance(init)
+    for seed in range(5):
+        metrics = agent.update(_random_batch(32, 3, 4, 2, seed))
+    shift = (agent.codebook.detach() - init).norm(dim=1)
+    assert (shift <= limit + 1e-5).all()
+    if radius > 0:  # the step was large enough to hit the boundary: codes sit on it
+        assert torch.allclose(shift, limit, atol=1e-5)
+        assert metrics["charts/codebook_shift"] == pytest.approx(radius, abs=1e-4)
+    else:
+        assert torch.equal(agent.codebook.detach(), init)
+
+
+def test_codebook_has_its_own_learning_rate(fake_skill_model) -> None:
+    _, agent = _agent(fake_skill_model, policy_lr=1e-3, codebook_lr=2e-5)
+    lrs = {id(p): g["lr"] for g in agent.policy_opt.param_groups for p in g["params"]}
+    assert lrs[id(agent.codebook)] == 2e-5
+    assert all(lrs[id(p)] == 1e-3 for p in agent.policy.parameters())
+    with pytest.raises(SkillTreeError, match="codebook_radius must be >= 0"):
+        _agent(fake_skill_model, codebook_radius=-1.0)
 
 
 def test_td_target_bootstraps_on_truncation_not_termination(fake_skill_model) -> None:
