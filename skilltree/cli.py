@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "Evaluate SkillTree, D and DC+D like the paper's Table 1 (ACS, success, leaves).",
     "explain": "Draw the tree, the skill x subtask matrix, a skill timeline and decision paths.",
     "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",
+    "baseline": "A paper baseline (spirl, vq-spirl, bc-sac, cart) on the same data and budget.",
     "sweep": "Methods x seeds x environments in parallel (local pool or Ray); Table 1 and curves.",
 }
 STANDALONE = {"sweep"}
@@ -128,6 +129,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if command == "sweep":
         return _sweep(rest)
+    if command == "baseline":  # `skilltree baseline NAME [OPTIONS]` = `--method NAME`
+        if rest and not rest[0].startswith("-"):
+            rest = ["--method", rest[0], *rest[1:]]
+        elif not any(a in ("-h", "--help") for a in rest) and _prescan(rest, "--method") is None:
+            console.print("error: usage: skilltree baseline NAME [OPTIONS] "
+                          "(NAME: spirl, vq-spirl, bc-sac, cart)", markup=False)
+            return 2
     try:
         config = parse_config(command, rest)
         _handler(command)(config)

@@ -14,8 +14,9 @@ import types
 import typing
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
+from skilltree.baselines.runner import BaselineConfig
 from skilltree.collect import CollectConfig
 from skilltree.distill import DistillConfig
 from skilltree.errors import SkillTreeError
@@ -49,6 +50,9 @@ class Config:
     """Continue an interrupted stage from its last checkpoint instead of starting it afresh."""
     progress: bool = True
     """Show progress bars."""
+    method: Literal["skilltree", "spirl", "vq-spirl", "bc-sac", "cart"] = "skilltree"
+    """What `skilltree run` trains: SkillTree, or one of the paper's baselines (same data,
+    env-step budget and evaluation; its run directory is this run's name + `-<method>`)."""
     collect: CollectConfig = field(default_factory=CollectConfig)
     """Stage 0: generate the task-agnostic play dataset with the scripted demonstrator."""
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
@@ -61,6 +65,8 @@ class Config:
     """Evaluate every policy like the paper's Table 1."""
     explain: ExplainConfig = field(default_factory=ExplainConfig)
     """Figures and text that explain the skills and the tree."""
+    baselines: BaselineConfig = field(default_factory=BaselineConfig)
+    """The baselines' own settings (SPiRL, VQ-SPiRL, BC+SAC, CART); the rest is shared."""
 
     @property
     def preset(self) -> EnvPreset:

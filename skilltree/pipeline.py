@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -360,8 +361,32 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     return out
 
 
+def run_baseline(cfg: Config) -> dict[str, Any]:
+    """One of the paper's baselines (`cfg.method`), side by side with this run's SkillTree."""
+    from skilltree.baselines.runner import run_baseline as _run_baseline
+
+    if cfg.method == "skilltree":
+        raise SkillTreeError("skilltree baseline: name a baseline (spirl, vq-spirl, bc-sac, "
+                             "cart); `skilltree run` trains SkillTree itself")
+    torch.set_num_threads(1)
+    out = _run_baseline(cfg, cfg.method)
+    run_dir = Path(out["run_dir"])
+    if out.get("skipped"):
+        console.print(f"[bold]{cfg.method}[/bold]: already done in {run_dir}, skipped")
+    results_md = run_dir / "results.md"
+    if results_md.exists():
+        console.rule("results")
+        console.print(results_md.read_text())
+    console.print(f"run directory: {run_dir}")
+    return out
+
+
 def run_run(cfg: Config) -> dict[str, Any]:
-    """All stages in order; a stage already finished here under the same config is skipped."""
+    """All stages in order; a stage already finished here under the same config is skipped.
+
+    With ``cfg.method`` naming a baseline, runs that baseline instead (`run_baseline`)."""
+    if cfg.method != "skilltree":
+        return run_baseline(cfg)
     run_dir = _prepare(cfg)
     timings: dict[str, float] = {}
     for stage in STAGES:

@@ -82,6 +82,9 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         "distill": {"episodes": 8},
         "evaluate": {"episodes": 4, "num_envs": 4},
         "explain": {"episodes_per_skill": 1, "label_windows": 500},
+        "baselines": {"vq_spirl": {"prior_steps": 40, "prior_batch_size": 64},
+                      "bc_sac": {"steps": 40, "batch_size": 64, "updates_per_step": 0.05},
+                      "cart": {"episodes": 8}},
     },
     "small": {
         "pretrain": {"steps": 1500, "prior_refit_steps": 1000},

@@ -91,23 +91,9 @@ class BaselineConfig:
     small, and on a shared machine extra threads mostly add contention."""
 
 
-BASELINE_BUDGETS: dict[str, dict[str, Any]] = {
-    "tiny": {"vq_spirl": {"prior_steps": 40, "prior_batch_size": 64},
-             "bc_sac": {"steps": 40, "batch_size": 64, "updates_per_step": 0.05},
-             "cart": {"episodes": 8}},
-    "default": {},
-}
-"""Per-budget overrides of `BaselineConfig`, used while `Config` has no `baselines` section."""
-
-
 def baseline_config(cfg: Config) -> BaselineConfig:
-    """`cfg.baselines` when the Config has that section, else the defaults for `cfg.budget`."""
-    from skilltree.config import apply_overrides
-
-    section = getattr(cfg, "baselines", None)
-    if isinstance(section, BaselineConfig):
-        return section
-    return apply_overrides(BaselineConfig(), BASELINE_BUDGETS.get(cfg.budget, {}), "baselines")
+    """The run's `baselines` section (presets and budgets fill it like every other section)."""
+    return cfg.baselines
 
 
 def baseline_run_name(cfg: Config, name: str) -> str:

@@ -143,3 +143,27 @@ def test_a_finished_baseline_is_skipped_and_names_are_checked(runs) -> None:
     assert again["skipped"] is True and again["rows"] == out["bc-sac"]["rows"]
     with pytest.raises(SkillTreeError, match="unknown baseline"):
         run_baseline(cfg, "dqn")
+
+
+def _cli_args(cfg) -> list[str]:
+    return ["--budget", "tiny", "--runs-root", str(cfg.runs_root), "--no-progress",
+            "--pretrain.steps", "10", "--pretrain.num-threads", "1",
+            "--train.total-env-steps", "800", "--train.eval-every", "400",
+            "--train.log-every", "200", "--train.checkpoint-every", "400"]
+
+
+def test_cli_baseline_and_run_method_reach_the_same_baseline_run(runs, capsys) -> None:
+    from skilltree.cli import main
+
+    cfg, out, _ = runs
+    results = _dir(cfg, "bc-sac").file("results.json")
+    mtime = results.stat().st_mtime_ns
+    assert main(["baseline", "bc-sac", *_cli_args(cfg)]) == 0
+    assert main(["run", "--method", "bc-sac", *_cli_args(cfg)]) == 0
+    captured = capsys.readouterr()
+    text = captured.out + captured.err
+    assert text.count("bc-sac: already done") == 2 and "BC+SAC" in text
+    assert results.stat().st_mtime_ns == mtime  # same configuration: found, not retrained
+    assert main(["baseline", *_cli_args(cfg)]) == 2
+    captured = capsys.readouterr()
+    assert "usage: skilltree baseline NAME" in captured.out + captured.err
