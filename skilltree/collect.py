@@ -4,10 +4,15 @@ The paper learns from human "kitchen-mixed" play; no dataset can be downloaded h
 environment family generates its own with a noisy scripted expert and writes it as a Minari
 dataset. The expert's subtask label at each step is stored for later checks of what the learned
 skills mean; it is never used for training.
+
+Families: `minikitchen` (the NumPy demonstrator, one process) and `kitchen` (Franka Kitchen's
+scripted IK experts, `skilltree.envs.kitchen_expert`, in `workers` processes; needs the `kitchen`
+extra). Both record on their task-free play env (`MiniKitchen-v0`, `Kitchen-v0`).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,10 +31,21 @@ class CollectConfig:
     """Seed of the demonstrator; independent of the run seed so all seeds share one dataset."""
     noise: float | None = None
     """Expert action-noise scale; None = the demonstrator's default."""
+    workers: int | None = None
+    """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
+    None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's
+    generator is vectorised and ignores it."""
     dataset_id: str | None = None
     """Minari id to write; default `<family>/play-<episodes>ep-s<seed>-v0`."""
     overwrite: bool = False
     """Regenerate even if a complete dataset with this id exists."""
+
+    def resolved_workers(self) -> int:
+        if self.workers is None:
+            return min(2, os.cpu_count() or 1)
+        if self.workers < 1:
+            raise SkillTreeError(f"collect.workers must be >= 1, got {self.workers}")
+        return int(self.workers)
 
     def resolved_dataset_id(self, family: str) -> str:
         if self.dataset_id is not None:
@@ -41,7 +57,7 @@ def collect(
     config: CollectConfig, family: str, root: Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
     """Generate and write the play dataset; return its id, path and generation statistics."""
-    from skilltree.data.minari_io import dataset_root, load_dataset, write_dataset
+    from skilltree.data.minari_io import dataset_root, load_dataset
 
     dataset_id = config.resolved_dataset_id(family)
     root = Path(root) if root is not None else dataset_root()
@@ -56,8 +72,17 @@ def collect(
             return {"dataset_id": dataset_id, "path": str(ds.path), "episodes": len(ds.episodes),
                     "steps": ds.num_steps, "skipped": True}
 
-    if family != "minikitchen":
-        raise SkillTreeError(f"no play-data generator for environment family '{family}'")
+    if family == "minikitchen":
+        return _collect_minikitchen(config, dataset_id, root, progress)
+    if family == "kitchen":
+        return _collect_kitchen(config, dataset_id, root, progress)
+    raise SkillTreeError(f"no play-data generator for environment family '{family}'")
+
+
+def _collect_minikitchen(
+    config: CollectConfig, dataset_id: str, root: Path, progress: bool
+) -> dict[str, Any]:
+    from skilltree.data.minari_io import write_dataset
     from skilltree.envs.demonstrator import generate_play_episodes
 
     kwargs: dict[str, Any] = {}
@@ -86,6 +111,71 @@ def collect(
     steps = int(sum(ep.length for ep in episodes))
     return {"dataset_id": dataset_id, "path": str(path), "episodes": len(episodes),
             "steps": steps, "generation_seconds": gen_seconds, "skipped": False}
+
+
+KITCHEN_PLAY_ENV_ID = "Kitchen-v0"
+"""The task-free Franka Kitchen env (no reward, no termination) the play data is recorded on."""
+
+
+def _collect_kitchen(
+    config: CollectConfig, dataset_id: str, root: Path, progress: bool
+) -> dict[str, Any]:
+    """Franka Kitchen play data from the scripted IK experts, in `config.workers` processes.
+
+    Each trajectory does 2-4 random subtasks in a random feasible order (never exactly MKBL or
+    MLSH), capped at the generator's `PLAY_MAX_STEPS` (520; a 4-subtask chain takes ~320 steps,
+    at most ~400 measured), named observation layout (39 features).
+    """
+    try:
+        from skilltree.envs.kitchen import register_kitchen_envs
+        from skilltree.envs.kitchen_expert import (
+            DEFAULT_NOISE,
+            PLAY_MAX_STEPS,
+            generate_kitchen_play_episodes,
+        )
+    except ImportError as exc:
+        raise SkillTreeError(
+            f"Franka Kitchen needs the `kitchen` extra (pip install -e '.[kitchen]'): {exc}"
+        ) from None
+    from skilltree.data.minari_io import write_dataset
+
+    register_kitchen_envs()
+    workers = config.resolved_workers()
+    noise = DEFAULT_NOISE if config.noise is None else float(config.noise)
+    start = time.perf_counter()
+    episodes = _with_progress(
+        lambda cb: generate_kitchen_play_episodes(
+            config.episodes, seed=config.seed, progress=cb, workers=workers, noise=noise
+        ),
+        total=config.episodes,
+        description=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
+        enabled=progress,
+    )
+    gen_seconds = time.perf_counter() - start
+    path = write_dataset(
+        dataset_id,
+        episodes,
+        env_id=KITCHEN_PLAY_ENV_ID,
+        description=(
+            "Franka Kitchen (gymnasium-robotics FrankaKitchen-v1) task-agnostic play data: each "
+            "trajectory does 2-4 random subtasks in a random feasible order (never the MKBL or "
+            "MLSH sequence), by noisy scripted IK experts with a per-trajectory style."
+        ),
+        algorithm_name="skilltree scripted Kitchen experts",
+        root=root,
+        extra_metadata={
+            "generator_seed": config.seed,
+            "generation_seconds": gen_seconds,
+            "workers": workers,
+            "noise": noise,
+            "max_episode_steps": PLAY_MAX_STEPS,
+            "obs_layout": "named",
+        },
+    )
+    steps = int(sum(ep.length for ep in episodes))
+    return {"dataset_id": dataset_id, "path": str(path), "episodes": len(episodes),
+            "steps": steps, "generation_seconds": gen_seconds, "workers": workers,
+            "skipped": False}
 
 
 def _with_progress(fn, total: int, description: str, enabled: bool):

@@ -33,7 +33,8 @@ class Config:
     """Everything one `skilltree` run needs."""
 
     env: str = "minikitchen-mkbl"
-    """Environment preset: minikitchen-mkbl, minikitchen-mlsh (minikitchen = minikitchen-mkbl)."""
+    """Environment preset: minikitchen-mkbl, minikitchen-mlsh, kitchen-mkbl, kitchen-mlsh
+    (minikitchen = minikitchen-mkbl, kitchen = kitchen-mkbl; Kitchen needs the extra)."""
     budget: str = "default"
     """Named compute budget: tiny (smoke test), small (minutes), default (the full preset)."""
     seed: int = 0
@@ -100,6 +101,8 @@ class Config:
             if s == "collect" and self.dataset is not None:
                 continue  # an external dataset is identified by its id alone
             parts[s] = asdict(getattr(self, s))
+        # How many processes generate the data does not change the data.
+        parts.get("collect", {}).pop("workers", None)
         return fingerprint(parts)
 
     def to_dict(self) -> dict[str, Any]:

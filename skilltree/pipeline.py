@@ -38,28 +38,70 @@ def _prepare(cfg: Config) -> RunDir:
     return run_dir
 
 
-def make_env(cfg: Config, num_envs: int, seed: int, play: bool = False) -> Any:
-    """The batched environment of the preset's task (or its task-free play variant)."""
+def make_env(cfg: Config, num_envs: int, seed: int, play: bool = False,
+             max_episode_steps: int | None = None) -> Any:
+    """The batched environment of the preset's task (or its task-free play variant).
+
+    `max_episode_steps` overrides the preset's horizon (the closed-loop check replays
+    demonstrations longer than an evaluation episode on the play env)."""
     preset = cfg.preset
+    tasks = () if play else preset.tasks
+    steps = preset.max_episode_steps if max_episode_steps is None else int(max_episode_steps)
     if preset.family == "minikitchen":
         from skilltree.envs.minikitchen import BatchedMiniKitchen
 
-        tasks = () if play else preset.tasks
-        return BatchedMiniKitchen(num_envs, tasks=tasks,
-                                  max_episode_steps=preset.max_episode_steps, seed=seed)
+        return BatchedMiniKitchen(num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
+    if preset.family == "kitchen":
+        try:
+            from skilltree.envs.kitchen import BatchedKitchenEnv
+        except ImportError as exc:
+            raise SkillTreeError(
+                f"--env {cfg.env} needs the `kitchen` extra (pip install -e '.[kitchen]'): {exc}"
+            ) from None
+        return BatchedKitchenEnv(num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
     raise SkillTreeError(f"no batched environment for family '{preset.family}'")
+
+
+def adapt_dataset(cfg: Config, data: Any) -> Any:
+    """The dataset with observations in the layout of the preset's environment.
+
+    Franka Kitchen: a Minari dataset recorded on gymnasium-robotics' `FrankaKitchen-v1` (e.g.
+    `D4RL/kitchen/mixed-v2`) has dict observations whose `observation` entry (59 values, which
+    `load_dataset` takes by default) is converted to the env's named 39-feature layout (robot
+    qpos, robot qvel, object qpos: its first 39 values) with those feature names, so such data
+    trains with no conversion step. Data already in the named layout (`skilltree collect`) is
+    returned as is; any other width is refused with the expected layouts.
+    """
+    if cfg.preset.family != "kitchen":
+        return data
+    from skilltree.envs.kitchen import NAMED_FEATURES, observation_from_raw
+
+    dim = int(data.observation_dim)
+    if dim == len(NAMED_FEATURES):
+        return data
+    if dim == 59:
+        episodes = [replace(ep, observations=observation_from_raw(ep.observations, "named"))
+                    for ep in data.episodes]
+        return replace(data, episodes=episodes, observation_dim=len(NAMED_FEATURES),
+                       feature_names=NAMED_FEATURES)
+    raise SkillTreeError(
+        f"dataset '{data.dataset_id}' has {dim}-dim observations; --env {cfg.env} needs the "
+        f"named Kitchen layout ({len(NAMED_FEATURES)} features, as `skilltree collect` writes) "
+        "or FrankaKitchen-v1's 59-dim `observation` (as in D4RL/kitchen/mixed-v2)"
+    )
 
 
 def _load_data(cfg: Config):
     from skilltree.data.minari_io import load_dataset
 
     try:
-        return load_dataset(cfg.dataset_ref())
+        data = load_dataset(cfg.dataset_ref())
     except FileNotFoundError:
         raise SkillTreeError(
             f"dataset '{cfg.dataset_ref()}' not found under the dataset root; run "
             f"`skilltree collect --env {cfg.env}` first (or pass --dataset ID_OR_PATH)"
         ) from None
+    return adapt_dataset(cfg, data)
 
 
 def _skill_model(run_dir: RunDir):
@@ -110,8 +152,10 @@ def run_collect(cfg: Config) -> dict[str, Any]:
     else:
         info = collect(cfg.collect, cfg.preset.family, progress=cfg.progress)
         verb = "found" if info["skipped"] else "wrote"
+        made = (f", generated in {info['generation_seconds']:.1f} s"
+                if "generation_seconds" in info else "")
         console.print(f"collect: {verb} {info['dataset_id']} ({info['episodes']} episodes, "
-                      f"{info['steps']} steps) at {info['path']}")
+                      f"{info['steps']} steps{made}) at {info['path']}")
     write_json(run_dir.file("dataset.json"), info)
     _finish(cfg, run_dir, "collect", started, dataset_id=info["dataset_id"])
     return info
@@ -120,6 +164,7 @@ def run_collect(cfg: Config) -> dict[str, Any]:
 def run_pretrain(cfg: Config) -> dict[str, Any]:
     """Stage 1, then the closed-loop check on held-out demonstrations."""
     from skilltree.data.windows import split_by_trajectory
+    from skilltree.envs.tasks import KITCHEN_SUBTASKS
     from skilltree.pretrain import closed_loop_check, pretrain
 
     started = time.perf_counter()
@@ -132,8 +177,12 @@ def run_pretrain(cfg: Config) -> dict[str, Any]:
     model = _skill_model(run_dir)
     _, held_out = split_by_trajectory(data.episodes, pcfg.val_fraction, pcfg.seed)
     closed = closed_loop_check(
-        model, held_out, env_factory=lambda n, steps: make_env(cfg, n, cfg.seed, play=True),
-        subtask_names=data.subtask_names,
+        model, held_out,
+        env_factory=lambda n, steps: make_env(cfg, n, cfg.seed, play=True,
+                                              max_episode_steps=steps),
+        # Data without expert labels (e.g. D4RL/kitchen/mixed-v2): name the env's subtasks,
+        # the seven Kitchen names in both families.
+        subtask_names=data.subtask_names or KITCHEN_SUBTASKS,
     )
     console.print(f"pretrain: codes used {summary.get('codes_used', '?')}/{pcfg.num_skills}, "
                   f"closed-loop reproduction {closed['reproduction_rate']}")

@@ -70,6 +70,51 @@ PRESETS: dict[str, EnvPreset] = {
 ALIASES = {"minikitchen": "minikitchen-mkbl"}
 """`--env minikitchen` names the family; its task defaults to MKBL (the paper's first)."""
 
+# -- Franka Kitchen (gymnasium-robotics FrankaKitchen-v1, the `kitchen` extra) -------------------
+KITCHEN_MAX_EPISODE_STEPS = 400
+"""Kitchen episode horizon. The paper's 280 steps cannot fit four subtasks for our scripted
+expert: measured over 50 play trajectories (`benchmarks/bench_kitchen_demo.py --episodes 50`,
+README), a 4-subtask chain takes 320 steps on average and 401 at most (that maximum includes the
+0-7 idle steps after the last subtask), 44% of them joint-space transits bound by the arm's
+damping-limited joint speeds. 400 steps (32 s of simulated time) lets a 4-subtask chain of the
+expert's speed finish with ~80 steps to spare; results are therefore not directly comparable
+with the paper's 280-step numbers."""
+
+_KITCHEN_COMMON: dict[str, Any] = {
+    # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
+    "pretrain": {"num_skills": 16, "prior_depth": 6},
+    # delta 1.5 is method.md's Kitchen value. Env-step budget: 500k steps. Franka Kitchen steps
+    # at ~460 steps/s in one process (environments.md), so the simulation alone is ~18 min of
+    # one core; the SAC updates (one per 10-step skill transition, authors' 5 x 256 critic) come
+    # on top. Chosen to leave room, inside a 150-minute run on 2 cores, for the other stages
+    # (600 play trajectories, the 1,000 distillation roll-outs and the 7 x 100 evaluation
+    # episodes of <= 400 steps each); an estimate from those rates, not a measured end-to-end run.
+    "train": {"delta": 1.5, "total_env_steps": 500_000, "eval_every": 100_000,
+              "checkpoint_every": 50_000},
+    "distill": {"dc_threshold": 2},
+}
+
+PRESETS["kitchen-mkbl"] = EnvPreset(
+    name="kitchen-mkbl",
+    family="kitchen",
+    env_id="Kitchen-MKBL-v0",
+    play_env_id="Kitchen-v0",
+    tasks=MKBL,
+    max_episode_steps=KITCHEN_MAX_EPISODE_STEPS,
+    overrides=_KITCHEN_COMMON,
+)
+PRESETS["kitchen-mlsh"] = EnvPreset(
+    name="kitchen-mlsh",
+    family="kitchen",
+    env_id="Kitchen-MLSH-v0",
+    play_env_id="Kitchen-v0",
+    tasks=MLSH,
+    max_episode_steps=KITCHEN_MAX_EPISODE_STEPS,
+    overrides=_KITCHEN_COMMON,
+)
+ALIASES["kitchen"] = "kitchen-mkbl"
+"""`--env kitchen` is Franka Kitchen MKBL, like `--env minikitchen`."""
+
 # Work per stage for each named budget. Keys mirror `Config` sections.
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {

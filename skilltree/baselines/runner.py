@@ -319,13 +319,13 @@ def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
 def _dataset(run: _Run):
     """Make sure the play data exists (the pipeline's collect stage), then read it."""
     from skilltree.data.minari_io import load_dataset
-    from skilltree.pipeline import run_collect
+    from skilltree.pipeline import adapt_dataset, run_collect
 
     if run.cfg.dataset is not None or not run.run_dir.is_done(
             "collect", run.cfg.stage_fingerprint("collect")):
         run_collect(run.cfg)
-    try:
-        return load_dataset(run.cfg.dataset_ref())
+    try:  # the same observation layout as SkillTree's stages see (e.g. D4RL Kitchen data)
+        return adapt_dataset(run.cfg, load_dataset(run.cfg.dataset_ref()))
     except FileNotFoundError:
         raise SkillTreeError(f"dataset '{run.cfg.dataset_ref()}' not found under the dataset "
                              "root") from None
