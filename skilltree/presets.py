@@ -40,9 +40,11 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
     # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
     # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
     # in the budget. The soft tree learns slowly at the authors' 3e-4: measured ACS on MKBL after
-    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2,
-    # and 2.5 at 3e-2 after 100k (less stable); the preset uses 1e-2 and starts alpha lower.
-    "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 1e-2,
+    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. But
+    # 1e-2 with codebook fine-tuning collapsed late in 2 of 2 150k-step runs (ACS 4.0 -> 0.2:
+    # routing grows sharp and flips), while 3e-3 with fine-tuning reached 3.77 (sampled) / 3.95
+    # (hard) over 100 episodes on the skills of one of them. The preset uses 3e-3, alpha0 0.1.
+    "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
               "alpha_init": 0.1, "eval_every": 25_000, "checkpoint_every": 25_000},
     "distill": {"dc_threshold": 2},
 }

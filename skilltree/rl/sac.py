@@ -78,7 +78,11 @@ class TrainConfig:
     batch_size: int = 256
     """Transitions per gradient update."""
     policy_lr: float = 3e-4
-    """Adam learning rate of the tree policy (and of the codebook when fine-tuned)."""
+    """Adam learning rate of the policy (for a tree: its leaf distributions)."""
+    router_lr: float | None = None
+    """Adam learning rate of a tree policy's inner nodes (routing); None = `policy_lr`. Routing
+    that moves fast grows sharp and then flips whole regions of the state space to another
+    subtree at once; a slower router lets the leaves adapt quickly while routing stays smooth."""
     critic_lr: float = 3e-4
     """Adam learning rate of the twin critics."""
     alpha_lr: float = 3e-4
@@ -195,7 +199,12 @@ class SkillSAC(nn.Module):
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.alpha_init)))
 
-        groups: list[dict[str, Any]] = [{"params": list(self.policy.parameters())}]
+        router = [p for n, p in self.policy.named_parameters() if n.startswith("inner_")]
+        rest = [p for n, p in self.policy.named_parameters() if not n.startswith("inner_")]
+        groups: list[dict[str, Any]] = [{"params": rest}]
+        if router:
+            lr = config.policy_lr if config.router_lr is None else config.router_lr
+            groups.append({"params": router, "lr": lr})
         if config.finetune_codebook:
             groups.append({"params": [self.codebook], "lr": config.codebook_lr})
         # Cached parameter lists and foreach Adam: at these sizes an update is dominated by

@@ -113,10 +113,15 @@ def test_codebook_stays_inside_its_trust_region(fake_skill_model, radius) -> Non
         assert torch.equal(agent.codebook.detach(), init)
 
 
-def test_codebook_has_its_own_learning_rate(fake_skill_model) -> None:
-    _, agent = _agent(fake_skill_model, policy_lr=1e-3, codebook_lr=2e-5)
+def test_codebook_and_routers_have_their_own_learning_rates(fake_skill_model) -> None:
+    _, agent = _agent(fake_skill_model, policy_lr=1e-3, codebook_lr=2e-5, router_lr=4e-4)
     lrs = {id(p): g["lr"] for g in agent.policy_opt.param_groups for p in g["params"]}
+    assert len(lrs) == len(list(agent.policy.parameters())) + 1
     assert lrs[id(agent.codebook)] == 2e-5
+    assert lrs[id(agent.policy.leaf_logits)] == 1e-3
+    assert lrs[id(agent.policy.inner_weight)] == lrs[id(agent.policy.inner_bias)] == 4e-4
+    _, agent = _agent(fake_skill_model, policy_lr=1e-3)  # router_lr None: the policy's
+    lrs = {id(p): g["lr"] for g in agent.policy_opt.param_groups for p in g["params"]}
     assert all(lrs[id(p)] == 1e-3 for p in agent.policy.parameters())
     with pytest.raises(SkillTreeError, match="codebook_radius must be >= 0"):
         _agent(fake_skill_model, codebook_radius=-1.0)
