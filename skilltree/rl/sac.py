@@ -24,7 +24,8 @@ checkpoint helpers, evaluation, and `train`, the loop.
 Artifacts: ``checkpoints/train/`` (the resumable state, replaced atomically) and, at the end,
 ``checkpoints/policy_tree.json`` (the trained tree, `SoftDecisionTree.to_json`) and
 ``checkpoints/policy_codebook.safetensors`` (the fine-tuned codebook, key ``codebook``); read both
-with `load_trained_policy`.
+with `load_trained_policy`. With ``keep_best`` (default) these are the best periodic evaluation's
+policy (``_best`` files, updated as training goes) and the final one is kept as ``_last``.
 """
 
 from __future__ import annotations
@@ -125,6 +126,12 @@ class TrainConfig:
     """Evaluate every this many env steps (and at the end)."""
     eval_episodes: int = 16
     """Episodes per evaluation, for each of soft (sampled) and hard (most-probable-leaf) routing."""
+    keep_best: bool = True
+    """Write as THE trained policy the one with the best mean of soft and hard ACS at the
+    periodic evaluations (ties: the later), and the final one as `policy_tree_last.json`.
+    Validation-based model selection, as SB3's EvalCallback: those evaluations use their own
+    start states (seed + 7919 on a separately seeded env), never the final Table-1 ones. Long
+    runs of the tree policy were seen to collapse late (ACS 3.7 -> 1.2 in 15k env steps)."""
     checkpoint_every: int = 50_000
     """Write the resumable checkpoint every this many env steps (and at the end)."""
     log_every: int = 2_000
@@ -385,9 +392,21 @@ def evaluate(agent: SkillSAC, skill_model: SkillModelLike, env: VectorEnv, episo
 
 
 # -- artifacts ----------------------------------------------------------------------------------
-def policy_paths(run_dir: RunDir) -> tuple[Path, Path]:
-    return (run_dir.checkpoints / "policy_tree.json",
-            run_dir.checkpoints / "policy_codebook.safetensors")
+def policy_paths(run_dir: RunDir, which: str = "") -> tuple[Path, Path]:
+    """The (tree JSON, codebook) paths of the trained policy; ``which``: "", "best" or "last"."""
+    suffix = f"_{which}" if which else ""
+    return (run_dir.checkpoints / f"policy_tree{suffix}.json",
+            run_dir.checkpoints / f"policy_codebook{suffix}.safetensors")
+
+
+def _write_policy(agent: SkillSAC, paths: tuple[Path, Path]) -> None:
+    write_json(paths[0], agent.policy.to_json())
+    save_tensors(paths[1], {"codebook": agent.codebook.detach()})
+
+
+def selection_score(result: dict[str, dict[str, float]]) -> float:
+    """What `keep_best` maximises: the mean of soft- and hard-routing ACS of one evaluation."""
+    return 0.5 * (result["soft"]["acs_mean"] + result["hard"]["acs_mean"])
 
 
 def load_trained_policy(run_dir: RunDir) -> tuple[SoftDecisionTree, torch.Tensor]:
@@ -494,7 +513,8 @@ def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFac
                                 "update_credit": 0.0, "next_eval": config.eval_every,
                                 "next_checkpoint": config.checkpoint_every,
                                 "next_log": config.log_every, "metric_sums": {},
-                                "metric_count": 0}
+                                "metric_count": 0, "best_score": None, "best_step": None,
+                                "best_eval": None}
     config_fp = _resume_fingerprint(config)
     logger = MetricsLogger(run_dir, "train")
     if resume and (ckpt_path / "state.json").exists():
@@ -558,6 +578,14 @@ def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFac
                                   config.skill_horizon)
                 for routing, scalars in result.items():
                     logger.log(step, scalars, prefix=f"eval_{routing}/")
+                score = selection_score(result)
+                if counters["best_score"] is None or score >= counters["best_score"]:
+                    # Written before the checkpoint that records it: a resume redoes this
+                    # evaluation (same parameters, same start states) and rewrites it the same.
+                    _write_policy(agent, policy_paths(run_dir, "best"))
+                    counters.update(best_score=score, best_step=step, best_eval=result)
+                logger.log(step, {"selection_score": score,
+                                  "best_step": counters["best_step"]}, prefix="eval/")
                 final = result if finished else None
                 counters["next_eval"] = (step // config.eval_every + 1) * config.eval_every
             if step >= counters["next_checkpoint"] or finished:
@@ -574,9 +602,18 @@ def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFac
         final = evaluate(agent, skill_model, eval_env, config.eval_episodes, eval_seed,
                          config.skill_horizon)
     tree_path, codebook_path = policy_paths(run_dir)
-    write_json(tree_path, agent.policy.to_json())
-    save_tensors(codebook_path, {"codebook": agent.codebook.detach()})
+    _write_policy(agent, policy_paths(run_dir, "last"))
+    chosen, chosen_step = final, counters["env_steps"]
+    if config.keep_best and counters["best_step"] is not None:
+        best_tree, best_codebook = policy_paths(run_dir, "best")
+        write_json(tree_path, read_json(best_tree))
+        save_tensors(codebook_path, load_tensors(best_codebook))
+        chosen, chosen_step = counters["best_eval"], counters["best_step"]
+    else:
+        _write_policy(agent, (tree_path, codebook_path))
     return {"env_steps": counters["env_steps"], "transitions": counters["transitions"],
-            "updates": counters["updates"], "alpha": float(agent.alpha), "eval": final,
+            "updates": counters["updates"], "alpha": float(agent.alpha), "eval": chosen,
+            "eval_last": final, "selected_step": chosen_step,
+            "selection": "best periodic evaluation" if config.keep_best else "last",
             "policy_tree": str(tree_path), "policy_codebook": str(codebook_path),
             "wall_time_s": time.time() - start}

@@ -191,6 +191,37 @@ def test_tree_policy_solves_the_two_skill_env(tmp_path, fake_skill_model, two_sk
             "eval_hard/success/first_step_right", "episode/acs"} <= names
 
 
+def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, two_skill_env,
+                                                     monkeypatch) -> None:
+    import skilltree.rl.sac as sac
+
+    scores = iter([1.0, 3.0, 2.0])  # soft = hard ACS at the evaluations of steps 200, 400, 600
+    trees = []
+
+    def scripted_evaluate(agent, *args, **kwargs):
+        trees.append(agent.policy.to_json())
+        acs = next(scores)
+        return {"soft": {"acs_mean": acs}, "hard": {"acs_mean": acs}}
+
+    monkeypatch.setattr(sac, "evaluate", scripted_evaluate)
+    model = fake_skill_model(obs_dim=3, num_skills=2, code_dim=2, depth=2, horizon=1, seed=1)
+    cfg = _toy_config(total_env_steps=600, eval_every=200)
+    out = train(cfg, model, lambda n, s: two_skill_env(n, seed=s), tmp_path / "best",
+                progress=False)
+    ckpt = tmp_path / "best" / "checkpoints"
+    assert out["selected_step"] == 400 and out["eval"]["soft"]["acs_mean"] == 3.0
+    assert out["eval_last"]["soft"]["acs_mean"] == 2.0
+    assert read_json(ckpt / "policy_tree.json") == trees[1] == read_json(ckpt /
+                                                                         "policy_tree_best.json")
+    assert read_json(ckpt / "policy_tree_last.json") == trees[2] != trees[1]
+
+    scores = iter([1.0, 3.0, 2.0])
+    out = train(dataclasses.replace(cfg, keep_best=False), model,
+                lambda n, s: two_skill_env(n, seed=s), tmp_path / "last", progress=False)
+    assert out["selected_step"] == 600
+    assert read_json(tmp_path / "last" / "checkpoints" / "policy_tree.json") == trees[-1]
+
+
 class _Killed(RuntimeError):
     pass
 
@@ -252,8 +283,9 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_
     assert sa.keys() == sb.keys()
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
-    assert read_json(tmp_path / "a" / "checkpoints" / "policy_tree.json") == \
-        read_json(tmp_path / "b" / "checkpoints" / "policy_tree.json")
+    for name in ("policy_tree.json", "policy_tree_best.json", "policy_tree_last.json"):
+        assert read_json(tmp_path / "a" / "checkpoints" / name) == \
+            read_json(tmp_path / "b" / "checkpoints" / name), name
     assert _metric_rows(tmp_path / "a" / "metrics.csv") == \
         _metric_rows(tmp_path / "b" / "metrics.csv")
 
