@@ -40,12 +40,14 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
     # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
     # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
     # in the budget. The soft tree learns slowly at the authors' 3e-4: measured ACS on MKBL after
-    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. But
-    # 1e-2 with codebook fine-tuning collapsed late in 2 of 2 150k-step runs (ACS 4.0 -> 0.2:
-    # routing grows sharp and flips), while 3e-3 with fine-tuning reached 3.77 (sampled) / 3.95
-    # (hard) over 100 episodes on the skills of one of them. The preset uses 3e-3, alpha0 0.1.
+    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. Fast
+    # routing is unstable, though: runs at 1e-2 and one at 3e-3 collapsed late (ACS ~3.8 -> ~1 in
+    # 15k env steps; with the codebook frozen too), as inner nodes grow sharp and flip whole
+    # regions to another subtree. The leaves learn at 3e-3 and the inner nodes at 3e-4: on the
+    # skills and seed of a collapsed 3e-3 run this stayed at 3.7-3.9 up to 150k env steps.
     "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
-              "alpha_init": 0.1, "eval_every": 25_000, "checkpoint_every": 25_000},
+              "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
+              "checkpoint_every": 25_000},
     "distill": {"dc_threshold": 2},
 }
 
