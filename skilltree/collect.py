@@ -82,35 +82,23 @@ def collect(
 def _collect_minikitchen(
     config: CollectConfig, dataset_id: str, root: Path, progress: bool
 ) -> dict[str, Any]:
-    from skilltree.data.minari_io import write_dataset
     from skilltree.envs.demonstrator import generate_play_episodes
 
     kwargs: dict[str, Any] = {}
     if config.noise is not None:
         kwargs["noise"] = config.noise
-    start = time.perf_counter()
-    episodes = _with_progress(
+    return _generate_and_write(
         lambda cb: generate_play_episodes(config.episodes, seed=config.seed, progress=cb, **kwargs),
-        total=config.episodes,
-        description=f"collect {dataset_id}",
-        enabled=progress,
-    )
-    gen_seconds = time.perf_counter() - start
-    path = write_dataset(
-        dataset_id,
-        episodes,
+        config, dataset_id, root, progress,
+        progress_label=f"collect {dataset_id}",
         env_id="MiniKitchen-v0",
         description=(
             "MiniKitchen task-agnostic play data: each trajectory does 2-4 random subtasks in "
             "random order (never the MKBL or MLSH sequence), by a noisy scripted expert."
         ),
         algorithm_name="skilltree scripted demonstrator",
-        root=root,
-        extra_metadata={"generator_seed": config.seed, "generation_seconds": gen_seconds},
+        metadata={}, summary_extra={},
     )
-    steps = int(sum(ep.length for ep in episodes))
-    return {"dataset_id": dataset_id, "path": str(path), "episodes": len(episodes),
-            "steps": steps, "generation_seconds": gen_seconds, "skipped": False}
 
 
 KITCHEN_PLAY_ENV_ID = "Kitchen-v0"
@@ -137,24 +125,16 @@ def _collect_kitchen(
         raise SkillTreeError(
             f"Franka Kitchen needs the `kitchen` extra (pip install -e '.[kitchen]'): {exc}"
         ) from None
-    from skilltree.data.minari_io import write_dataset
 
     register_kitchen_envs()
     workers = config.resolved_workers()
     noise = DEFAULT_NOISE if config.noise is None else float(config.noise)
-    start = time.perf_counter()
-    episodes = _with_progress(
+    return _generate_and_write(
         lambda cb: generate_kitchen_play_episodes(
             config.episodes, seed=config.seed, progress=cb, workers=workers, noise=noise
         ),
-        total=config.episodes,
-        description=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
-        enabled=progress,
-    )
-    gen_seconds = time.perf_counter() - start
-    path = write_dataset(
-        dataset_id,
-        episodes,
+        config, dataset_id, root, progress,
+        progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
         env_id=KITCHEN_PLAY_ENV_ID,
         description=(
             "Franka Kitchen (gymnasium-robotics FrankaKitchen-v1) task-agnostic play data: each "
@@ -162,20 +142,34 @@ def _collect_kitchen(
             "MLSH sequence), by noisy scripted IK experts with a per-trajectory style."
         ),
         algorithm_name="skilltree scripted Kitchen experts",
-        root=root,
-        extra_metadata={
-            "generator_seed": config.seed,
-            "generation_seconds": gen_seconds,
-            "workers": workers,
-            "noise": noise,
-            "max_episode_steps": PLAY_MAX_STEPS,
-            "obs_layout": "named",
-        },
+        metadata={"workers": workers, "noise": noise, "max_episode_steps": PLAY_MAX_STEPS,
+                  "obs_layout": "named"},
+        summary_extra={"workers": workers},
+    )
+
+
+def _generate_and_write(
+    generate, config: CollectConfig, dataset_id: str, root: Path, progress: bool, *,
+    progress_label: str, env_id: str, description: str, algorithm_name: str,
+    metadata: dict[str, Any], summary_extra: dict[str, Any],
+) -> dict[str, Any]:
+    """Run `generate(progress_callback) -> episodes` (timed), write the Minari dataset with
+    `metadata`, and return its summary (plus `summary_extra`)."""
+    from skilltree.data.minari_io import write_dataset
+
+    start = time.perf_counter()
+    episodes = _with_progress(generate, total=config.episodes, description=progress_label,
+                              enabled=progress)
+    gen_seconds = time.perf_counter() - start
+    path = write_dataset(
+        dataset_id, episodes, env_id=env_id, description=description,
+        algorithm_name=algorithm_name, root=root,
+        extra_metadata={"generator_seed": config.seed, "generation_seconds": gen_seconds,
+                        **metadata},
     )
     steps = int(sum(ep.length for ep in episodes))
     return {"dataset_id": dataset_id, "path": str(path), "episodes": len(episodes),
-            "steps": steps, "generation_seconds": gen_seconds, "workers": workers,
-            "skipped": False}
+            "steps": steps, "generation_seconds": gen_seconds, **summary_extra, "skipped": False}
 
 
 def _with_progress(fn, total: int, description: str, enabled: bool):
