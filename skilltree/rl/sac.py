@@ -196,10 +196,10 @@ class SkillSAC(nn.Module):
         if config.codebook_radius < 0:
             raise SkillTreeError(f"train.codebook_radius must be >= 0, got "
                                  f"{config.codebook_radius}")
-        # The trust region's centres and radii (buffers: saved and restored with the agent).
+        # The trust region: centres and each code's nearest-code distance (its radius is
+        # `codebook_radius` times that), fixed by the pretrained codebook.
         self.register_buffer("codebook_init", codebook.clone())
-        self.register_buffer("codebook_radii", config.codebook_radius
-                             * nearest_code_distance(codebook))
+        self.register_buffer("codebook_nn_dist", nearest_code_distance(codebook))
         obs_dim = self.prior.in_features
         self.critic = TwinCritic(obs_dim, code_dim, config.critic_hidden, config.critic_layers,
                                  config.critic_embed_dim, config.critic_code_hidden)
@@ -232,13 +232,14 @@ class SkillSAC(nn.Module):
         """Pull every code back into its trust region around the pretrained code."""
         offset = self.codebook - self.codebook_init
         norm = offset.norm(dim=1, keepdim=True)
-        scale = torch.clamp(self.codebook_radii.unsqueeze(1) / norm.clamp_min(1e-12), max=1.0)
+        radii = self.config.codebook_radius * self.codebook_nn_dist
+        scale = torch.clamp(radii.unsqueeze(1) / norm.clamp_min(1e-12), max=1.0)
         self.codebook.copy_(self.codebook_init + offset * scale)
 
     def codebook_shift(self) -> torch.Tensor:
         """Each code's displacement from its pretrained value over its trust radius, (K,)."""
         offset = (self.codebook.detach() - self.codebook_init).norm(dim=1)
-        return offset / nearest_code_distance(self.codebook_init)
+        return offset / self.codebook_nn_dist
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"policy": self.policy_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
