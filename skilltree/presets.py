@@ -87,15 +87,18 @@ with the paper's 280-step numbers."""
 _KITCHEN_COMMON: dict[str, Any] = {
     # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
     "pretrain": {"num_skills": 16, "prior_depth": 6},
-    # delta 1.5 is method.md's Kitchen value. Env-step budget: 500k steps. Franka Kitchen steps
-    # at ~460 steps/s in one process (environments.md), so the simulation alone is ~18 min of
-    # one core; the SAC updates (one per 10-step skill transition, authors' 5 x 256 critic) come
-    # on top. Chosen to leave room, inside a 150-minute run on 2 cores, for the other stages
-    # (600 play trajectories, the 1,000 distillation roll-outs and the 7 x 100 evaluation
-    # episodes of <= 400 steps each); an estimate from those rates, not a measured end-to-end run.
-    "train": {"delta": 1.5, "total_env_steps": 500_000, "eval_every": 100_000,
-              "checkpoint_every": 50_000},
-    "distill": {"dc_threshold": 2},
+    # delta 1.5 is method.md's Kitchen value. Env-step budget: 500k steps. FrankaKitchen-v1
+    # steps at ~236 steps/s on one idle core here (benchmarks/bench_kitchen_rl.py), so the
+    # simulation alone is ~35 min of the budget. The critic is two 256-wide layers, not the
+    # authors' five: an update then costs ~20 ms instead of ~45 ms, which keeps RL within
+    # ~1.5x of raw simulation (the issue's target) at one update per 10-step skill transition.
+    "train": {"delta": 1.5, "total_env_steps": 500_000, "critic_layers": 2,
+              "eval_every": 100_000, "checkpoint_every": 50_000},
+    # Kitchen episodes are 400 simulated steps, ~1.7 s each: the paper's 1,000 distillation
+    # roll-outs and 100 evaluation episodes per row (6 rows) would take ~45 min of one core.
+    # 300 roll-outs and 50 episodes per row keep the whole run inside 150 minutes.
+    "distill": {"dc_threshold": 2, "episodes": 300},
+    "evaluate": {"episodes": 50},
 }
 
 PRESETS["kitchen-mkbl"] = EnvPreset(

@@ -123,6 +123,12 @@ class OnlineLearner(Protocol):
 
     def learn(self, batch_size: int) -> dict[str, float]: ...
 
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        """A copy of everything the acting policy reads (for `keep_best`)."""
+        ...
+
+    def load_policy_state(self, state: dict[str, torch.Tensor]) -> None: ...
+
 
 EnvFactory = Callable[[int, int], Any]
 
@@ -154,6 +160,12 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
     accumulate), batches of `batch_size`; evaluation every `eval_every` env steps (and at step 0
     and at the end) on the same envs and start states as Stage 2's (seeds `seed + 1_000_003` and
     `seed + 7_919`), logged as ``eval/acs_mean`` etc.
+
+    With ``config.keep_best`` (as in Stage 2) the learner ends holding the policy of the best
+    periodic evaluation after step 0 (score: the mean ACS over its evaluation modes; ties: the
+    later), so the caller saves that one; ``eval`` is its evaluation and ``eval_last`` the
+    final policy's. The step-0 evaluation is logged but not a candidate: it is the
+    initialisation, not a trained policy.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -166,6 +178,7 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
     credit, sums, count = 0.0, {}, 0
     next_eval, next_log = config.eval_every, config.log_every
     recent: list[int] = []
+    best: tuple[float, int, dict[str, torch.Tensor], dict[str, dict[str, float]]] | None = None
     start = time.time()
     columns = (TextColumn(stage), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.fields[info]}"))
@@ -207,11 +220,28 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
             if steps >= next_eval or finished:
                 final = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
                 _log_eval(logger, steps, final)
+                score = mean_acs(final)
+                if best is None or score >= best[0]:
+                    best = (score, steps, learner.policy_state(), final)
+                logger.log(steps, {"selection_score": score, "best_step": best[1]},
+                           prefix="eval/")
                 next_eval = (steps // config.eval_every + 1) * config.eval_every
             info = f"acs(last {len(recent)}) {np.mean(recent):.2f}" if recent else ""
             bar.update(task, completed=min(steps, config.total_env_steps), info=info)
-    return {"env_steps": steps, "transitions": transitions, "updates": updates, "eval": final,
+    chosen, chosen_step = final, steps
+    if config.keep_best and best is not None:
+        learner.load_policy_state(best[2])
+        chosen, chosen_step = best[3], best[1]
+    return {"env_steps": steps, "transitions": transitions, "updates": updates, "eval": chosen,
+            "eval_last": final, "selected_step": chosen_step,
+            "selection": "best periodic evaluation" if config.keep_best else "last",
             "wall_time_s": time.time() - start}
+
+
+def mean_acs(result: dict[str, dict[str, float]]) -> float:
+    """`keep_best`'s score of one evaluation: mean ACS over the evaluation modes (for SkillTree,
+    `skilltree.rl.sac.selection_score` averages soft and hard routing the same way)."""
+    return float(np.mean([scalars["acs_mean"] for scalars in result.values()]))
 
 
 # -- one baseline run ----------------------------------------------------------------------------

@@ -595,6 +595,12 @@ class ContinuousLearner:
     def learn(self, batch_size: int) -> dict[str, float]:
         return self.agent.update(*self.replay.sample(batch_size))
 
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        return {k: v.clone() for k, v in self.agent.policy.state_dict().items()}
+
+    def load_policy_state(self, state: dict[str, torch.Tensor]) -> None:
+        self.agent.policy.load_state_dict(state)
+
 
 # -- policy artifacts ----------------------------------------------------------------------------
 _POLICY_FORMAT = "skilltree.gaussian_policy"

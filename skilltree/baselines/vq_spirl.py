@@ -185,3 +185,13 @@ class DiscreteLearner:
 
     def learn(self, batch_size: int) -> dict[str, float]:
         return self.agent.update(self.replay.sample(batch_size))
+
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        state = {f"policy.{k}": v.clone() for k, v in self.agent.policy.state_dict().items()}
+        return state | {"codebook": self.agent.codebook.detach().clone()}
+
+    @torch.no_grad()
+    def load_policy_state(self, state: dict[str, torch.Tensor]) -> None:
+        self.agent.policy.load_state_dict({k.removeprefix("policy."): v for k, v in state.items()
+                                           if k.startswith("policy.")})
+        self.agent.codebook.copy_(state["codebook"])

@@ -1,4 +1,4 @@
-"""A factorised skill critic: Q(s, z) = <phi(s), psi(z)> + b(s), all K skills in one matmul.
+"""Twin factorised skill critics: Q_j(s, z) = <phi_j(s), psi_j(z)> + b_j(s), j = 1, 2.
 
 Why this shape. The policy and target use exact expectations over the K skills, so every update
 needs Q(s, k) for all k, and fine-tuning the codebook needs a gradient of Q with respect to the
@@ -10,6 +10,12 @@ psi(Z) rows, phi can reach any Q vector in R^K, so the critic is as expressive o
 as the K-headed one while the gradient still reaches Z through psi. Measured update costs
 (factorised ~ K-headed + 8%, ~16x cheaper than MLP(cat(s, z)) over K = 16) are in the module
 docstring of `skilltree.rl.sac`.
+
+Why stacked. At these sizes (batch 256, width 256) an update on one CPU core is dominated by the
+number of tensor operations, not their arithmetic, so the two critics are one module whose every
+layer holds both members' weights, (2, in, out), and runs as one batched matmul: half the
+operations, optimiser tensors and Polyak lerps of two separate networks. Each member is
+initialised exactly like an `nn.Linear` stack, so the critics are still independent.
 """
 
 from __future__ import annotations
@@ -18,6 +24,20 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
+
+
+class StackedLinear(nn.Module):
+    """``n`` independent linear layers over ``n`` stacked inputs, ``(n, B, in) -> (n, B, out)``."""
+
+    def __init__(self, members: Sequence[nn.Linear]):
+        super().__init__()
+        self.weight = nn.Parameter(torch.stack([m.weight.detach().T for m in members]))
+        self.bias = nn.Parameter(torch.stack([m.bias.detach() for m in members]).unsqueeze(1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:  # one input shared by all members: a broadcast view, not a copy
+            x = x.expand(self.weight.shape[0], *x.shape)
+        return torch.baddbmm(self.bias, x, self.weight)
 
 
 def mlp(in_dim: int, hidden: int, layers: int, out_dim: int) -> nn.Sequential:
@@ -31,40 +51,50 @@ def mlp(in_dim: int, hidden: int, layers: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
-class FactorisedCritic(nn.Module):
-    """One critic: state trunk phi (with a per-state bias head b) and code embedding psi."""
+def _stack(nets: Sequence[nn.Sequential]) -> nn.Sequential:
+    """One stacked network from ``n`` MLPs of the same shape (their current weights)."""
+    mods: list[nn.Module] = []
+    for layer in zip(*nets, strict=True):
+        mods.append(StackedLinear(layer) if isinstance(layer[0], nn.Linear) else nn.ReLU())
+    return nn.Sequential(*mods)
+
+
+class TwinCritic(nn.Module):
+    """Two factorised critics (clipped double-Q) in one stacked network.
+
+    ``trunk(obs)`` is both phi outputs (2, B, E + 1), the last unit being b(s); ``combine``
+    turns trunk outputs and codes into the (2, B, K) table; ``forward`` returns both (B, K)
+    tables. Members are built, and so initialised, in the order critic 1 (phi, psi), critic 2.
+    """
 
     def __init__(self, obs_dim: int, code_dim: int, hidden: int = 256, layers: int = 5,
                  embed_dim: int = 64, code_hidden: int = 64):
         super().__init__()
         self.embed_dim = embed_dim
-        self.phi = mlp(obs_dim, hidden, layers, embed_dim + 1)  # last unit is b(s)
-        self.psi = mlp(code_dim, code_hidden, 1, embed_dim)
+        members = [(mlp(obs_dim, hidden, layers, embed_dim + 1), mlp(code_dim, code_hidden, 1,
+                                                                     embed_dim))
+                   for _ in range(2)]
+        self.phi = _stack([phi for phi, _ in members])
+        self.psi = _stack([psi for _, psi in members])
 
-    def forward(self, obs: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
-        """Q for every (state, code) pair: obs (B, D), codes (K, Dz) -> (B, K)."""
-        return self.combine(self.phi(obs), codes)
+    def trunk(self, obs: torch.Tensor) -> torch.Tensor:
+        """phi_j(obs) for both critics, (2, B, E + 1)."""
+        return self.phi(obs)
 
     def combine(self, trunk: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
-        """Q from a precomputed trunk output phi(obs) (B, H + 1) and codes (K, Dz).
+        """Q for every (state, code) pair from trunk outputs (2, B, E + 1) and codes (K, Dz).
 
-        The policy loss needs dQ/dZ only, which flows through psi alone: evaluating the trunk
-        without gradient and combining here skips the trunk's backward pass.
+        The policy loss needs dQ/dZ only, which flows through psi alone: given the trunk
+        outputs of the critic step (detached), it skips the trunk's forward and backward.
         """
-        return trunk[:, : self.embed_dim] @ self.psi(codes).T + trunk[:, self.embed_dim :]
-
-
-class TwinCritic(nn.Module):
-    """Two independent critics (clipped double-Q); ``forward`` returns both (B, K) tables."""
-
-    def __init__(self, obs_dim: int, code_dim: int, hidden: int = 256, layers: int = 5,
-                 embed_dim: int = 64, code_hidden: int = 64):
-        super().__init__()
-        self.q1 = FactorisedCritic(obs_dim, code_dim, hidden, layers, embed_dim, code_hidden)
-        self.q2 = FactorisedCritic(obs_dim, code_dim, hidden, layers, embed_dim, code_hidden)
+        emb = self.psi(codes)  # (2, K, E)
+        return torch.baddbmm(trunk[..., self.embed_dim:], trunk[..., : self.embed_dim],
+                             emb.transpose(1, 2))
 
     def forward(self, obs: torch.Tensor, codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.q1(obs, codes), self.q2(obs, codes)
+        """Both critics' Q tables for obs (B, D) and codes (K, Dz): two (B, K) tensors."""
+        q = self.combine(self.trunk(obs), codes)
+        return q[0], q[1]
 
 
 @torch.no_grad()

@@ -245,53 +245,57 @@ class SkillSAC(nn.Module):
         return {"policy": self.policy_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
 
     def batch_tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """Replay batch -> torch tensors, states normalised as the prior saw them in Stage 1."""
+        """Replay batch -> torch tensors, states normalised as the prior saw them in Stage 1,
+        plus the frozen prior's log-probabilities at both states (one forward pass)."""
         t = {name: torch.from_numpy(np.asarray(v)) for name, v in batch._asdict().items()}
         t["obs"] = self.normalize_obs(t["obs"].float()).detach()
         t["next_obs"] = self.normalize_obs(t["next_obs"].float()).detach()
+        with torch.no_grad():
+            both = self.prior.log_probs(torch.cat([t["obs"], t["next_obs"]]))
+        t["log_prior"], t["log_prior_next"] = both.split(len(t["obs"]))
         return t
 
     @torch.no_grad()
     def td_target(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
         """The critic target of a tensor batch (see `losses.soft_target`), (B,)."""
         cfg = self.config
-        q1_next, q2_next = self.critic_target(b["next_obs"], self.codebook.detach())
+        q_next = self.critic_target.combine(self.critic_target.trunk(b["next_obs"]),
+                                            self.codebook.detach())
         discount = losses.step_discount(cfg.gamma, b["n_steps"], cfg.skill_horizon)
         return losses.soft_target(b["reward"], b["terminated"], discount,
-                                  self.policy.log_probs(b["next_obs"]),
-                                  self.prior.log_probs(b["next_obs"]),
-                                  torch.minimum(q1_next, q2_next), self.alpha.detach())
+                                  self.policy.log_probs(b["next_obs"]), b["log_prior_next"],
+                                  q_next.min(0).values, self.alpha.detach())
 
     def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of critics, then policy (+ codebook), then alpha; Polyak targets."""
+        """One gradient step of critics and policy (+ codebook), then alpha; Polyak targets.
+
+        Both losses are built from the same parameters and stepped together (as in the
+        original SAC): the policy's Q reuses the critic step's trunk outputs, detached, so the
+        trunks run forward and backward once per update.
+        """
         cfg, b = self.config, self.batch_tensors(batch)
         alpha = self.alpha.detach()
-        codes = self.codebook.detach()
+        log_prior = b["log_prior"]
 
         # Critics: exact soft target over all K next skills, clipped double-Q.
         target = self.td_target(b)
-        q1, q2 = self.critic(b["obs"], codes)
-        k = b["skill"].unsqueeze(1)
-        q_taken = (q1.gather(1, k).squeeze(1), q2.gather(1, k).squeeze(1))
-        critic_loss = losses.critic_loss(q_taken, target)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        trunk = self.critic.trunk(b["obs"])
+        q = self.critic.combine(trunk, self.codebook.detach())  # (2, B, K)
+        k = b["skill"].view(1, -1, 1).expand(2, -1, 1)
+        q_taken = q.gather(2, k).squeeze(2)
+        critic_loss = losses.critic_loss((q_taken[0], q_taken[1]), target)
 
         # Policy (and codebook through psi): the critic is held fixed but differentiable.
         log_pi = self.policy.log_probs(b["obs"])
-        with torch.no_grad():
-            log_prior = self.prior.log_probs(b["obs"])
-        # The trunks phi(s) do not depend on the policy or the codebook: evaluate them without
-        # gradient and let dQ/dZ flow through the code networks psi only.
-        with torch.no_grad():
-            trunk1, trunk2 = self.critic.q1.phi(b["obs"]), self.critic.q2.phi(b["obs"])
         with frozen(self._critic_params):
-            q1_pi = self.critic.q1.combine(trunk1, self.codebook)
-            q2_pi = self.critic.q2.combine(trunk2, self.codebook)
-            policy_loss = losses.policy_loss(log_pi, log_prior, torch.minimum(q1_pi, q2_pi), alpha)
-            self.policy_opt.zero_grad(set_to_none=True)
-            policy_loss.backward()
+            q_pi = self.critic.combine(trunk.detach(), self.codebook).min(0).values
+            policy_loss = losses.policy_loss(log_pi, log_prior, q_pi, alpha)
+        # The gradients are disjoint: the critic loss sees the codes detached and the policy
+        # loss sees the critic frozen, so one backward pass serves both.
+        self.critic_opt.zero_grad(set_to_none=True)
+        self.policy_opt.zero_grad(set_to_none=True)
+        (critic_loss + policy_loss).backward()
+        self.critic_opt.step()
         self.policy_opt.step()
         if self.config.finetune_codebook:
             self.project_codebook()
@@ -312,7 +316,7 @@ class SkillSAC(nn.Module):
             "charts/kl": float(kl.mean()),
             "charts/entropy": float(losses.entropy(log_pi.detach()).mean()),
             "charts/q_taken": float(q_taken[0].detach().mean()),
-            "charts/q_policy": float((log_pi.detach().exp() * q1_pi.detach()).sum(1).mean()),
+            "charts/q_policy": float((log_pi.detach().exp() * q[0].detach()).sum(1).mean()),
             "charts/target": float(target.mean()),
             "charts/codebook_shift": float(self.codebook_shift().max()),
         }

@@ -92,6 +92,9 @@ def test_rl_baselines_log_eval_acs_over_the_same_env_step_budget(runs, name) -> 
     train = read_json(run_dir.file("train.json"))
     assert train["env_steps"] == cfg.train.total_env_steps
     assert train["updates"] > 0
+    # keep_best (the default, as in Stage 2): a trained evaluation is selected, not step 0's
+    assert train["selected_step"] in (400, 800)
+    assert train["eval"][""]["acs_mean"] == values[steps.index(train["selected_step"])]
     if name == "bc-sac":  # flat: one transition per env step
         assert train["transitions"] == train["env_steps"]
     else:  # one transition per h = 10 env steps (an episode is 280 = 28 x 10)
@@ -167,3 +170,60 @@ def test_cli_baseline_and_run_method_reach_the_same_baseline_run(runs, capsys) -
     assert main(["baseline", *_cli_args(cfg)]) == 2
     captured = capsys.readouterr()
     assert "usage: skilltree baseline NAME" in captured.out + captured.err
+
+
+class _CountingLearner:
+    """A learner whose 'policy' is the number of updates it has made (scripted evaluations)."""
+
+    horizon, warmup_mode, train_mode, eval_modes = 10, "w", "t", {"": "s", "greedy": "g"}
+
+    def __init__(self) -> None:
+        self.updates = 0
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(len(obs), 3)
+
+    def selector(self, mode, num_envs, rng):
+        return (lambda obs: np.zeros(len(obs), dtype=np.int64)), torch.zeros(1, 2)
+
+    def store(self, batch, codebook) -> None:
+        pass
+
+    def learn(self, batch_size: int) -> dict[str, float]:
+        self.updates += 1
+        return {}
+
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        return {"updates": torch.tensor(self.updates)}
+
+    def load_policy_state(self, state) -> None:
+        self.updates = int(state["updates"])
+
+
+@pytest.mark.parametrize("keep_best", [True, False])
+def test_train_online_keeps_the_best_evaluated_policy(tmp_path, monkeypatch, keep_best) -> None:
+    from skilltree.baselines import runner
+    from skilltree.envs.minikitchen import BatchedMiniKitchen
+    from skilltree.rl.sac import TrainConfig
+
+    scores = iter([9.0, 1.0, 3.0, 2.0])  # evaluations at env steps 0 (not a candidate), 560, ...
+    seen = []
+
+    def scripted(learner, env, episodes, seed):
+        seen.append(learner.updates)
+        acs = next(scores)
+        return {"": {"acs_mean": acs}, "greedy": {"acs_mean": acs - 1.0}}
+
+    monkeypatch.setattr(runner, "evaluate_modes", scripted)
+    cfg = TrainConfig(num_envs=2, total_env_steps=1680, eval_every=560, warmup_transitions=0,
+                      log_every=560, keep_best=keep_best)
+    learner = _CountingLearner()
+    out = runner.train_online(learner, cfg, lambda n, s: BatchedMiniKitchen(n, seed=s),
+                              RunDir(tmp_path / "run"), progress=False)
+    assert seen == [0, 56, 112, 168]  # one update per transition, 2 envs x 28 per 560 steps
+    assert out["eval_last"][""]["acs_mean"] == 2.0
+    if keep_best:
+        assert out["selected_step"] == 1120 and out["eval"][""]["acs_mean"] == 3.0
+        assert learner.updates == 112  # the learner holds the selected policy
+    else:
+        assert out["selected_step"] == 1680 and learner.updates == 168
