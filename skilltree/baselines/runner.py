@@ -12,7 +12,8 @@ Run directory: ``<runs_root>/<SkillTree run name>-<baseline>`` (for example
 step 0 = the initial policy), ``results.json`` (``rows`` of `PolicyResult.to_dict()`) and
 ``results.md``. Each stage writes ``<stage>.done.json`` with a fingerprint of what determines it;
 a stage already done under the same fingerprint is skipped, so rerunning a finished baseline
-only re-reads its results. An interrupted RL stage restarts from scratch (no mid-run resume).
+only re-reads its results. An interrupted RL stage continues from its last checkpoint with
+`--resume` (`train_online`), as SkillTree's Stage 2 does.
 
 - ``spirl``: Gaussian skills + Gaussian prior (`pretrain_spirl`), then `SquashedGaussianSAC`
   over z with KL to the prior (delta 5, z = 2 tanh(u)).
@@ -32,6 +33,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -58,14 +60,20 @@ from skilltree.baselines.vq_spirl import (
     VQSpirlConfig,
     fit_mlp_prior,
 )
-from skilltree.errors import SkillTreeError
+from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
-from skilltree.io import load_tensors, read_json, save_tensors, write_json, write_text
+from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json, write_text
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import HierarchicalCollector, Selector, run_episodes, summarize
-from skilltree.rl.sac import SkillSAC, TrainConfig
+from skilltree.rl.sac import SkillSAC, TrainConfig, resume_fingerprint
 from skilltree.runs import MetricsLogger, RunDir, fingerprint
-from skilltree.seeding import seed_everything
+from skilltree.seeding import (
+    numpy_rng_state,
+    restore_numpy_rng,
+    restore_torch_rng,
+    seed_everything,
+    torch_rng_state,
+)
 
 if TYPE_CHECKING:  # skilltree.config may import BaselineConfig from here: no import at run time
     from skilltree.config import Config
@@ -129,6 +137,12 @@ class OnlineLearner(Protocol):
 
     def load_policy_state(self, state: dict[str, torch.Tensor]) -> None: ...
 
+    def save(self, directory: Path) -> None:
+        """Write networks, optimisers and replay into a checkpoint directory."""
+        ...
+
+    def load(self, directory: Path) -> None: ...
+
 
 EnvFactory = Callable[[int, int], Any]
 
@@ -152,7 +166,8 @@ def _log_eval(logger: MetricsLogger, step: int, result: dict[str, dict[str, floa
 
 
 def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFactory,
-                 run_dir: RunDir, progress: bool = True, stage: str = "train") -> dict[str, Any]:
+                 run_dir: RunDir, progress: bool = True, stage: str = "train",
+                 resume: bool = False) -> dict[str, Any]:
     """Collect with the learner for `config.total_env_steps` env steps, updating as Stage 2 does.
 
     Same cadence as `skilltree.rl.sac.train`: `warmup_transitions` collected in the learner's
@@ -166,6 +181,11 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
     later), so the caller saves that one; ``eval`` is its evaluation and ``eval_last`` the
     final policy's. The step-0 evaluation is logged but not a candidate: it is the
     initialisation, not a trained policy.
+
+    Every `checkpoint_every` env steps the whole state (learner networks, optimisers and replay,
+    collector with its envs, counters, the best policy so far, RNGs) is written atomically to
+    ``checkpoints/<stage>``; ``resume=True`` continues from it and ends exactly as an
+    uninterrupted run would.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -174,68 +194,119 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
     eval_seed = config.seed + 7_919
     collector = HierarchicalCollector(env, learner.decode, learner.horizon, seed=config.seed + 1)
     rng = np.random.default_rng(config.seed + 3)
-    steps = transitions = updates = 0
-    credit, sums, count = 0.0, {}, 0
-    next_eval, next_log = config.eval_every, config.log_every
-    recent: list[int] = []
-    best: tuple[float, int, dict[str, torch.Tensor], dict[str, dict[str, float]]] | None = None
+    ckpt_path = run_dir.checkpoints / stage
+    config_fp = resume_fingerprint(config)
+    st: dict[str, Any] = {"steps": 0, "transitions": 0, "updates": 0, "credit": 0.0,
+                          "sums": {}, "count": 0, "next_eval": config.eval_every,
+                          "next_log": config.log_every,
+                          "next_checkpoint": config.checkpoint_every, "recent": [],
+                          "final": None, "best_score": None, "best_step": None,
+                          "best_eval": None}
+    best_state: dict[str, torch.Tensor] | None = None
     start = time.time()
     columns = (TextColumn(stage), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.fields[info]}"))
     with MetricsLogger(run_dir, stage) as logger, Progress(*columns, disable=not progress) as bar:
-        logger.truncate_after(-1)
-        task = bar.add_task(stage, total=config.total_env_steps, info="")
-        collector.reset()
-        final = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
-        _log_eval(logger, 0, final)
-        while steps < config.total_env_steps:
-            warm = transitions < config.warmup_transitions
+        if resume and (ckpt_path / "online.json").exists():
+            st, rng, best_state = _load_online(ckpt_path, learner, collector, config_fp)
+            logger.truncate_after(st["steps"])
+        else:
+            logger.truncate_after(-1)
+            collector.reset()
+            st["final"] = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
+            _log_eval(logger, 0, st["final"])
+        task = bar.add_task(stage, total=config.total_env_steps, completed=st["steps"], info="")
+        while st["steps"] < config.total_env_steps:
+            warm = st["transitions"] < config.warmup_transitions
             mode = learner.warmup_mode if warm else learner.train_mode
             select, codebook = learner.selector(mode, config.num_envs, rng)
             batch, episodes = collector.step(select, codebook)
             learner.store(batch, codebook)
-            steps += int(batch.n_steps.sum())
-            transitions += len(batch.skill)
+            st["steps"] += int(batch.n_steps.sum())
+            st["transitions"] += len(batch.skill)
+            steps = st["steps"]
             for ep in episodes:
-                recent = (recent + [ep.num_completed])[-20:]
+                st["recent"] = (st["recent"] + [ep.num_completed])[-20:]
                 logger.log(steps, {"acs": ep.num_completed, "return": ep.episode_return,
                                    "length": ep.length}, prefix="episode/")
             if not warm:
-                credit += len(batch.skill) * config.updates_per_step
-                n_updates, credit = int(credit), credit - int(credit)
+                st["credit"] += len(batch.skill) * config.updates_per_step
+                n_updates = int(st["credit"])
+                st["credit"] -= n_updates
                 for _ in range(n_updates):
                     for key, value in learner.learn(config.batch_size).items():
-                        sums[key] = sums.get(key, 0.0) + value
-                count += n_updates
-                updates += n_updates
+                        st["sums"][key] = st["sums"].get(key, 0.0) + value
+                st["count"] += n_updates
+                st["updates"] += n_updates
             finished = steps >= config.total_env_steps
-            if steps >= next_log or finished:
-                if count:
-                    logger.log(steps, {k: v / count for k, v in sums.items()})
-                logger.log(steps, {"charts/transitions": transitions, "charts/updates": updates,
+            if steps >= st["next_log"] or finished:
+                if st["count"]:
+                    logger.log(steps, {k: v / st["count"] for k, v in st["sums"].items()})
+                logger.log(steps, {"charts/transitions": st["transitions"],
+                                   "charts/updates": st["updates"],
                                    "charts/env_steps_per_s": steps / max(time.time() - start,
                                                                          1e-9)})
-                sums, count = {}, 0
-                next_log = (steps // config.log_every + 1) * config.log_every
-            if steps >= next_eval or finished:
-                final = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
-                _log_eval(logger, steps, final)
-                score = mean_acs(final)
-                if best is None or score >= best[0]:
-                    best = (score, steps, learner.policy_state(), final)
-                logger.log(steps, {"selection_score": score, "best_step": best[1]},
+                st["sums"], st["count"] = {}, 0
+                st["next_log"] = (steps // config.log_every + 1) * config.log_every
+            if steps >= st["next_eval"] or finished:
+                st["final"] = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
+                _log_eval(logger, steps, st["final"])
+                score = mean_acs(st["final"])
+                if st["best_score"] is None or score >= st["best_score"]:
+                    best_state = learner.policy_state()
+                    st.update(best_score=score, best_step=steps, best_eval=st["final"])
+                logger.log(steps, {"selection_score": score, "best_step": st["best_step"]},
                            prefix="eval/")
-                next_eval = (steps // config.eval_every + 1) * config.eval_every
+                st["next_eval"] = (steps // config.eval_every + 1) * config.eval_every
+            if steps >= st["next_checkpoint"] or finished:
+                st["next_checkpoint"] = ((steps // config.checkpoint_every + 1)
+                                         * config.checkpoint_every)
+                _save_online(ckpt_path, learner, collector, rng, st, best_state, config_fp)
+            recent = st["recent"]
             info = f"acs(last {len(recent)}) {np.mean(recent):.2f}" if recent else ""
             bar.update(task, completed=min(steps, config.total_env_steps), info=info)
-    chosen, chosen_step = final, steps
-    if config.keep_best and best is not None:
-        learner.load_policy_state(best[2])
-        chosen, chosen_step = best[3], best[1]
-    return {"env_steps": steps, "transitions": transitions, "updates": updates, "eval": chosen,
-            "eval_last": final, "selected_step": chosen_step,
+    final = st["final"]
+    chosen, chosen_step = final, st["steps"]
+    if config.keep_best and best_state is not None:
+        learner.load_policy_state(best_state)
+        chosen, chosen_step = st["best_eval"], st["best_step"]
+    return {"env_steps": st["steps"], "transitions": st["transitions"],
+            "updates": st["updates"], "eval": chosen, "eval_last": final,
+            "selected_step": chosen_step,
             "selection": "best periodic evaluation" if config.keep_best else "last",
             "wall_time_s": time.time() - start}
+
+
+def _save_online(path: Path, learner: OnlineLearner, collector: HierarchicalCollector,
+                 rng: np.random.Generator, st: dict[str, Any],
+                 best_state: dict[str, torch.Tensor] | None, config_fp: str) -> None:
+    with atomic_dir(path) as tmp:
+        learner.save(tmp)
+        arrays, collector_meta = collector.state()
+        save_tensors(tmp / "collector.safetensors", arrays)
+        tensors = {"torch_rng": torch_rng_state()}
+        tensors |= {f"best.{k}": v for k, v in (best_state or {}).items()}
+        save_tensors(tmp / "online.safetensors", tensors)
+        write_json(tmp / "online.json", {"config_fingerprint": config_fp, "state": st,
+                                          "rng": numpy_rng_state(rng),
+                                          "collector": collector_meta})
+
+
+def _load_online(path: Path, learner: OnlineLearner, collector: HierarchicalCollector,
+                 config_fp: str) -> tuple[dict[str, Any], np.random.Generator,
+                                          dict[str, torch.Tensor] | None]:
+    meta = read_json(path / "online.json")
+    if meta["config_fingerprint"] != config_fp:
+        raise ArtifactError(f"{path}: checkpoint was written under another train configuration "
+                            f"(fingerprint {meta['config_fingerprint']} != {config_fp}); "
+                            f"start without --resume or use another run directory")
+    learner.load(path)
+    collector.load_state(load_tensors(path / "collector.safetensors", as_numpy=True),
+                         meta["collector"])
+    tensors = load_tensors(path / "online.safetensors")
+    restore_torch_rng(tensors["torch_rng"])
+    best = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
+    return meta["state"], restore_numpy_rng(meta["rng"]), best or None
 
 
 def mean_acs(result: dict[str, dict[str, float]]) -> float:
@@ -433,7 +504,7 @@ def _run_spirl(run: _Run) -> dict[str, Any]:
                               model.config.latent_dim, seed=tcfg.seed + 2)
         learner = ContinuousLearner(agent, model.decode, model.config.horizon, replay)
         reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
-                                        progress=run.cfg.progress)
+                                        progress=run.cfg.progress, resume=run.cfg.resume)
         save_policy(policy_path, agent.policy, scfg.action_range)
         write_json(run.run_dir.file("train.json"), reports["train"])
         run.mark("train", started)
@@ -494,7 +565,7 @@ def _run_vq_spirl(run: _Run) -> dict[str, Any]:
         replay = ReplayBuffer(tcfg.replay_capacity, model.config.obs_dim, seed=tcfg.seed + 2)
         learner = DiscreteLearner(agent, model.decode, model.config.horizon, replay)
         reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
-                                        progress=run.cfg.progress)
+                                        progress=run.cfg.progress, resume=run.cfg.resume)
         agent.policy.save(policy_path)
         save_tensors(codebook_path, {"codebook": agent.codebook.detach()})
         write_json(run.run_dir.file("train.json"), {**reports["train"], "skills_from": source})
@@ -545,7 +616,7 @@ def _run_bc_sac(run: _Run) -> dict[str, Any]:
                               seed=tcfg.seed + 2)
         learner = ContinuousLearner(agent, identity_decode, 1, replay)
         reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
-                                        progress=run.cfg.progress)
+                                        progress=run.cfg.progress, resume=run.cfg.resume)
         save_policy(policy_path, agent.policy, 1.0, normalizer)
         write_json(run.run_dir.file("train.json"), reports["train"])
         run.mark("train", started)

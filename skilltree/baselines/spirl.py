@@ -57,7 +57,7 @@ from skilltree.rl import losses
 from skilltree.rl.critic import mlp, polyak_update
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector
-from skilltree.rl.sac import TrainConfig, frozen
+from skilltree.rl.sac import TrainConfig, frozen, load_agent_state, save_agent_state
 from skilltree.runs import MetricsLogger, RunDir
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -566,6 +566,20 @@ class ActionReplay:
         batch = self.buffer.sample(batch_size)
         return batch, self.actions[batch.skill]
 
+    def save(self, directory: Path) -> None:
+        self.buffer.save(directory)
+        save_tensors(directory / "replay_actions.safetensors",
+                     {"actions": self.actions[: len(self.buffer)]})
+
+    @classmethod
+    def load(cls, directory: Path) -> ActionReplay:
+        buffer = ReplayBuffer.load(directory)
+        actions = load_tensors(directory / "replay_actions.safetensors", as_numpy=True)["actions"]
+        replay = cls(buffer.capacity, buffer.obs_dim, actions.shape[1])
+        replay.buffer = buffer
+        replay.actions[: len(actions)] = actions
+        return replay
+
 
 class ContinuousLearner:
     """What `train_online` needs, for a `SquashedGaussianSAC` acting through `decode`.
@@ -600,6 +614,21 @@ class ContinuousLearner:
 
     def load_policy_state(self, state: dict[str, torch.Tensor]) -> None:
         self.agent.policy.load_state_dict(state)
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        a = self.agent
+        return {"policy": a.policy_opt, "critic": a.critic_opt, "alpha": a.alpha_opt}
+
+    def save(self, directory: Path) -> None:
+        """Networks, optimisers, the policy's noise generator and the replay (for `--resume`)."""
+        save_agent_state(directory, self.agent, self._optimizers(),
+                         {"generator": self.agent.generator.get_state()})
+        self.replay.save(directory)
+
+    def load(self, directory: Path) -> None:
+        extra = load_agent_state(directory, self.agent, self._optimizers())
+        self.agent.generator.set_state(extra["generator"])
+        self.replay = ActionReplay.load(directory)
 
 
 # -- policy artifacts ----------------------------------------------------------------------------

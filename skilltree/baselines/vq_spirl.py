@@ -37,7 +37,7 @@ from skilltree.pretrain import PretrainConfig, window_labels
 from skilltree.rl.critic import mlp
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector, tree_selector
-from skilltree.rl.sac import SkillSAC
+from skilltree.rl.sac import SkillSAC, load_agent_state, save_agent_state
 from skilltree.runs import MetricsLogger, RunDir
 
 
@@ -195,3 +195,12 @@ class DiscreteLearner:
         self.agent.policy.load_state_dict({k.removeprefix("policy."): v for k, v in state.items()
                                            if k.startswith("policy.")})
         self.agent.codebook.copy_(state["codebook"])
+
+    def save(self, directory: Path) -> None:
+        """Networks, optimisers and replay into a checkpoint directory (for `--resume`)."""
+        save_agent_state(directory, self.agent, self.agent.optimizers())
+        self.replay.save(directory)
+
+    def load(self, directory: Path) -> None:
+        load_agent_state(directory, self.agent, self.agent.optimizers())
+        self.replay = ReplayBuffer.load(directory)

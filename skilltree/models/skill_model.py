@@ -280,6 +280,7 @@ class SkillModel(nn.Module):
         obs_win: torch.Tensor,
         act_win: torch.Tensor,
         decoder_steps: torch.Tensor | None = None,
+        obs_noise: torch.Tensor | None = None,
     ) -> SkillLosses:
         """Stage-1 losses on a batch of windows, (B, h+1, obs_dim) states and (B, h, act_dim).
 
@@ -287,6 +288,9 @@ class SkillModel(nn.Module):
         instead of all h (an unbiased estimate of the same mean action error; consecutive steps
         of a window are nearly redundant, so more windows with fewer steps each learn more per
         unit of compute).
+        `obs_noise` (B, m, obs_dim), optional: added to the decoder's NORMALISED input states
+        (not the encoder's or the prior's), so the decoder also learns the demonstrated action
+        at states near the data, the ones a closed-loop roll-out drifts into.
 
         Action targets are clipped to the tanh range [-1, 1] (environments clip actions anyway).
         The prior's input is a data state and its target a detached index, so its cross entropy
@@ -304,7 +308,10 @@ class SkillModel(nn.Module):
             obs_steps, act_steps = obs_steps[rows, decoder_steps], act_win[rows, decoder_steps]
         m = act_steps.shape[1]
         z_steps = z_q_st[:, None, :].expand(b, m, z_q_st.shape[-1]).reshape(b * m, -1)
-        pred = self.decode(obs_steps.reshape(b * m, -1), z_steps)
+        dec_in = self.normalize_obs(obs_steps)
+        if obs_noise is not None:
+            dec_in = dec_in + obs_noise
+        pred = torch.tanh(self.decoder(torch.cat([dec_in.reshape(b * m, -1), z_steps], -1)))
         recon = F.mse_loss(pred, act_steps.reshape(b * m, -1).clamp(-1.0, 1.0))
         cb, commit = vq.codebook_loss(z_e, z_q), vq.commitment_loss(z_e, z_q)
         target = idx.detach()

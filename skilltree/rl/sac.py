@@ -377,6 +377,36 @@ def optimizer_from_flat(name: str, opt: torch.optim.Optimizer, tensors: dict[str
     opt.load_state_dict({"state": state, "param_groups": groups})
 
 
+def save_agent_state(directory: Path, module: nn.Module,
+                     optimizers: dict[str, torch.optim.Optimizer] | None = None,
+                     extra: dict[str, torch.Tensor] | None = None) -> None:
+    """Write a learner's whole trainable state, pickle-free: ``agent.safetensors`` (module
+    state dict, optimiser tensors, ``extra``) and ``agent.json`` (the optimisers' remainder)."""
+    tensors = {f"module.{k}": v for k, v in module.state_dict().items()}
+    opt_json = {}
+    for name, opt in (optimizers or {}).items():
+        t, rest = optimizer_to_flat(name, opt)
+        tensors |= {f"opt.{k}": v for k, v in t.items()}
+        opt_json[name] = rest
+    tensors |= {f"extra.{k}": v for k, v in (extra or {}).items()}
+    save_tensors(directory / "agent.safetensors", tensors)
+    write_json(directory / "agent.json", {"optimizers": opt_json})
+
+
+def load_agent_state(directory: Path, module: nn.Module,
+                     optimizers: dict[str, torch.optim.Optimizer] | None = None
+                     ) -> dict[str, torch.Tensor]:
+    """Restore what `save_agent_state` wrote into ``module`` and ``optimizers``; return the
+    ``extra`` tensors."""
+    tensors = load_tensors(directory / "agent.safetensors")
+    meta = read_json(directory / "agent.json")
+    module.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("module.")})
+    opt_tensors = {k[4:]: v for k, v in tensors.items() if k.startswith("opt.")}
+    for name, opt in (optimizers or {}).items():
+        optimizer_from_flat(name, opt, opt_tensors, meta["optimizers"][name])
+    return {k[6:]: v for k, v in tensors.items() if k.startswith("extra.")}
+
+
 # -- evaluation ---------------------------------------------------------------------------------
 def evaluate(agent: SkillSAC, skill_model: SkillModelLike, env: VectorEnv, episodes: int,
              seed: int, horizon: int) -> dict[str, dict[str, float]]:
@@ -461,7 +491,7 @@ def _load_checkpoint(path: Path, agent: SkillSAC, collector: HierarchicalCollect
     return ReplayBuffer.load(path), restore_numpy_rng(meta["action_rng"]), meta["counters"]
 
 
-def _resume_fingerprint(config: TrainConfig) -> str:
+def resume_fingerprint(config: TrainConfig) -> str:
     """Fingerprint of what a resumed run must share; the budget may be extended on resume."""
     d = asdict(config)
     d.pop("total_env_steps")
@@ -520,7 +550,7 @@ def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFac
                                 "next_log": config.log_every, "metric_sums": {},
                                 "metric_count": 0, "best_score": None, "best_step": None,
                                 "best_eval": None}
-    config_fp = _resume_fingerprint(config)
+    config_fp = resume_fingerprint(config)
     logger = MetricsLogger(run_dir, "train")
     if resume and (ckpt_path / "state.json").exists():
         replay, action_rng, counters = _load_checkpoint(ckpt_path, agent, collector, config_fp)

@@ -19,7 +19,7 @@ from skilltree.baselines.cart import CartPolicy
 from skilltree.baselines.spirl import ContinuousSelector
 from skilltree.config import build_config
 from skilltree.errors import SkillTreeError
-from skilltree.io import read_json
+from skilltree.io import read_json, write_json
 from skilltree.rl.rollout import run_episodes
 from skilltree.runs import RunDir, metric_series
 
@@ -198,6 +198,12 @@ class _CountingLearner:
 
     def load_policy_state(self, state) -> None:
         self.updates = int(state["updates"])
+
+    def save(self, directory) -> None:
+        write_json(directory / "counter.json", {"updates": self.updates})
+
+    def load(self, directory) -> None:
+        self.updates = read_json(directory / "counter.json")["updates"]
 
 
 @pytest.mark.parametrize("keep_best", [True, False])

@@ -222,32 +222,13 @@ def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, 
     assert read_json(tmp_path / "last" / "checkpoints" / "policy_tree.json") == trees[-1]
 
 
-class _Killed(RuntimeError):
-    pass
-
-
-class _KillAfter:
-    """Wraps an env and raises after ``calls`` step calls: a process killed mid-run."""
-
-    def __init__(self, env, calls: int):
-        self.env, self.calls = env, calls
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def step(self, actions):
-        self.calls -= 1
-        if self.calls < 0:
-            raise _Killed("killed")
-        return self.env.step(actions)
-
-
 def _metric_rows(path):
     return [(r["stage"], r["step"], r["name"], r["value"]) for r in read_metrics(path)
             if r["name"] != "charts/env_steps_per_s"]
 
 
-def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_skill_env) -> None:
+def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_skill_env,
+                                               kill_after) -> None:
     def model():
         return fake_skill_model(obs_dim=3, num_skills=3, code_dim=2, depth=2, horizon=2,
                                 decoder="linear", seed=2)
@@ -266,11 +247,11 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_
     def killing_factory(n, s):
         env = factory(n, s)
         if not made:  # the training env (built first) dies after 70 env steps of 4 envs
-            env = _KillAfter(env, 70)
+            env = kill_after(env, 70)
         made.append(env)
         return env
 
-    with pytest.raises(_Killed):
+    with pytest.raises(kill_after.Killed):
         train(cfg, model(), killing_factory, tmp_path / "b", progress=False)
     ckpt = read_json(tmp_path / "b" / "checkpoints" / "train" / "state.json")
     assert 0 < ckpt["counters"]["env_steps"] < cfg.total_env_steps
@@ -301,7 +282,7 @@ def test_horizon_mismatch_is_a_user_error(tmp_path, fake_skill_model, two_skill_
               tmp_path, progress=False)
 
 
-def test_real_skill_model_and_minikitchen_train_and_resume(tmp_path) -> None:
+def test_real_skill_model_and_minikitchen_train_and_resume(tmp_path, kill_after) -> None:
     """The protocols match the real modules: an (untrained) SkillModel on BatchedMiniKitchen,
     killed mid-run and resumed, ends bitwise where an uninterrupted run ends."""
     from skilltree.envs.minikitchen import FEATURE_NAMES, BatchedMiniKitchen
@@ -328,11 +309,11 @@ def test_real_skill_model_and_minikitchen_train_and_resume(tmp_path) -> None:
     def killing_factory(n, s):
         env = factory(n, s)
         if not made:
-            env = _KillAfter(env, 150)  # 300 of 400 env steps: after the checkpoint at 200
+            env = kill_after(env, 150)  # 300 of 400 env steps: after the checkpoint at 200
         made.append(env)
         return env
 
-    with pytest.raises(_Killed):
+    with pytest.raises(kill_after.Killed):
         train(cfg, model(), killing_factory, tmp_path / "b", progress=False)
     b = train(cfg, model(), factory, tmp_path / "b", resume=True, progress=False)
     assert a["eval"] == b["eval"] and a["updates"] == b["updates"]
