@@ -294,14 +294,15 @@ class FrankaKitchenEnv(gymnasium.Env):
         self._fault = None
         return self._observe(self._sim_observation()["observation"])
 
-    def reset_to_observation(self, obs: np.ndarray) -> np.ndarray:
+    def reset_to_observation(self, obs: np.ndarray, seed: int | None = None) -> np.ndarray:
         """Reset to the state an observation of this env's layout describes; return its obs.
 
         Positions come from the observation (robot and objects), robot velocities too in the
         named layout; object velocities are zero. Observations carry FrankaKitchen's small noise
         (~1e-3 rad on the robot), so the state matches the recorded one to that precision.
+        ``seed`` seeds that noise (unseeded, FrankaKitchen draws it from fresh OS entropy).
         """
-        obs_new, _ = self.reset(options={"observation": obs})
+        obs_new, _ = self.reset(seed=seed, options={"observation": obs})
         return obs_new
 
     # -- internals ---------------------------------------------------------------------------
@@ -425,14 +426,15 @@ class BatchedKitchenEnv:
 
     def reset_to_observations(self, obs: np.ndarray) -> np.ndarray:
         """Start every env from the state its row of `obs` describes (see
-        `FrankaKitchenEnv.reset_to_observation`)."""
+        `FrankaKitchenEnv.reset_to_observation`), the noise seeded from this batch's seed."""
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape != (self.num_envs, self.obs_dim):
             raise ValueError(
                 f"expected observations ({self.num_envs}, {self.obs_dim}), got {obs.shape}"
             )
+        seeds = self._rng.integers(0, 2**31, self.num_envs)  # observation noise, reproducibly
         for i, env in enumerate(self.envs):
-            self._obs[i] = env.reset_to_observation(obs[i])
+            self._obs[i] = env.reset_to_observation(obs[i], seed=int(seeds[i]))
         return self._obs.copy()
 
     def step(self, actions: np.ndarray):

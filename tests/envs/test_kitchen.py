@@ -267,6 +267,21 @@ def test_reset_to_observation_recreates_the_start_state():
     assert not np.allclose(obs0[:9], obs_moved[:9], atol=1e-2)
 
 
+def test_batched_reset_to_observations_is_reproducible_from_the_seed():
+    """The closed-loop check restarts demonstrations this way: same seed, same roll-out."""
+    source = FrankaKitchenEnv(tasks=MKBL)
+    start = np.stack([source.reset(seed=s)[0] for s in (1, 2)])
+    actions = np.random.default_rng(0).uniform(-1, 1, (6, 2, 9)).astype(np.float32)
+
+    def rollout(seed):
+        env = BatchedKitchenEnv(2, tasks=MKBL, seed=seed)
+        return np.stack([env.reset_to_observations(start)]
+                        + [env.step(a)[0] for a in actions])
+
+    np.testing.assert_array_equal(rollout(3), rollout(3))
+    assert not np.array_equal(rollout(3), rollout(4))  # the seed is what fixes the noise
+
+
 def test_batched_env_equals_single_envs():
     batch = BatchedKitchenEnv(2, tasks=MKBL, seed=9)
     obs = batch.reset()
