@@ -69,6 +69,14 @@ class SoftDecisionTree(nn.Module):
         self.inner_weight = nn.Parameter(torch.empty(n_inner, in_features).uniform_(-bound, bound))
         self.inner_bias = nn.Parameter(torch.empty(n_inner).uniform_(-bound, bound))
         self.leaf_logits = nn.Parameter(0.1 * torch.randn(2**depth, n_classes))
+        # routes[n, l] = 1 if leaf l's path goes left at inner node n, routes[n_inner + n, l] = 1
+        # if it goes right: log mu = [log p_left, log p_right] @ routes, one matmul for the
+        # whole tree. A constant of the structure, so not part of the state dict.
+        routes = torch.zeros(2 * n_inner, 2**depth)
+        for leaf in range(2**depth):
+            for node, side in self.leaf_path(leaf):
+                routes[node if side == "left" else n_inner + node, leaf] = 1.0
+        self.register_buffer("routes", routes, persistent=False)
 
     # -- structure ------------------------------------------------------------------------------
     @property
@@ -108,17 +116,10 @@ class SoftDecisionTree(nn.Module):
         return torch.sigmoid(self.node_logits(x))
 
     def log_path_probabilities(self, x: torch.Tensor) -> torch.Tensor:
-        """``log mu_l(x)``, (B, L), built level by level (one tensor op per depth level)."""
+        """``log mu_l(x)``, (B, L): the sum of the log branch probabilities along each leaf's
+        path, for all leaves at once as one matmul with the 0/1 `routes` matrix."""
         a = self.node_logits(x)
-        log_left, log_right = F.logsigmoid(a), F.logsigmoid(-a)
-        log_mu = a.new_zeros(a.shape[0], 1)
-        for level in range(self.depth):
-            lo, hi = 2**level - 1, 2 ** (level + 1) - 1
-            # Interleave children so position 2i is the left child and 2i+1 the right child of
-            # the node at position i, matching breadth-first numbering 2n+1, 2n+2.
-            children = torch.stack((log_mu + log_left[:, lo:hi], log_mu + log_right[:, lo:hi]), -1)
-            log_mu = children.reshape(a.shape[0], -1)
-        return log_mu
+        return torch.cat((F.logsigmoid(a), F.logsigmoid(-a)), 1) @ self.routes.to(a.dtype)
 
     def path_probabilities(self, x: torch.Tensor) -> torch.Tensor:
         """``mu_l(x)``, (B, L); rows sum to 1."""

@@ -208,19 +208,22 @@ class SkillSAC(nn.Module):
 
         router = [p for n, p in self.policy.named_parameters() if n.startswith("inner_")]
         rest = [p for n, p in self.policy.named_parameters() if not n.startswith("inner_")]
-        groups: list[dict[str, Any]] = [{"params": rest}]
-        if router:
-            lr = config.policy_lr if config.router_lr is None else config.router_lr
-            groups.append({"params": router, "lr": lr})
-        if config.finetune_codebook:
-            groups.append({"params": [self.codebook], "lr": config.codebook_lr})
-        # Cached parameter lists and foreach Adam: at these sizes an update is dominated by
-        # per-tensor Python overhead, not by arithmetic.
+        # Cached parameter lists and ONE foreach Adam over named groups, each with its own lr:
+        # at these sizes an update is dominated by per-tensor Python overhead, not arithmetic,
+        # and Adam is elementwise, so one optimiser steps exactly as one per group would.
         self._critic_params = list(self.critic.parameters())
         self._target_params = list(self.critic_target.parameters())
-        self.policy_opt = torch.optim.Adam(groups, lr=config.policy_lr, foreach=True)
-        self.critic_opt = torch.optim.Adam(self._critic_params, lr=config.critic_lr, foreach=True)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr)
+        groups: list[dict[str, Any]] = [{"name": "policy", "params": rest,
+                                         "lr": config.policy_lr}]
+        if router:
+            lr = config.policy_lr if config.router_lr is None else config.router_lr
+            groups.append({"name": "router", "params": router, "lr": lr})
+        if config.finetune_codebook:
+            groups.append({"name": "codebook", "params": [self.codebook],
+                           "lr": config.codebook_lr})
+        groups.append({"name": "critic", "params": self._critic_params, "lr": config.critic_lr})
+        groups.append({"name": "alpha", "params": [self.log_alpha], "lr": config.alpha_lr})
+        self.opt = torch.optim.Adam(groups, foreach=True)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -242,7 +245,11 @@ class SkillSAC(nn.Module):
         return offset / self.codebook_nn_dist
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"policy": self.policy_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+        return {"sac": self.opt}
+
+    def learning_rates(self) -> dict[int, float]:
+        """``id(parameter) -> learning rate`` over every optimised parameter."""
+        return {id(p): g["lr"] for g in self.opt.param_groups for p in g["params"]}
 
     def batch_tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
         """Replay batch -> torch tensors, states normalised as the prior saw them in Stage 1,
@@ -267,11 +274,11 @@ class SkillSAC(nn.Module):
                                   q_next.min(0).values, self.alpha.detach())
 
     def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of critics and policy (+ codebook), then alpha; Polyak targets.
+        """One gradient step of critics, policy (+ codebook) and alpha together; Polyak targets.
 
-        Both losses are built from the same parameters and stepped together (as in the
-        original SAC): the policy's Q reuses the critic step's trunk outputs, detached, so the
-        trunks run forward and backward once per update.
+        All three losses are built from the same parameters and stepped together, as in the
+        original SAC: the policy's Q reuses the critic step's trunk outputs, detached, so the
+        trunks run forward and backward once per update, and one backward pass serves all.
         """
         cfg, b = self.config, self.batch_tensors(batch)
         alpha = self.alpha.detach()
@@ -290,22 +297,16 @@ class SkillSAC(nn.Module):
         with frozen(self._critic_params):
             q_pi = self.critic.combine(trunk.detach(), self.codebook).min(0).values
             policy_loss = losses.policy_loss(log_pi, log_prior, q_pi, alpha)
-        # The gradients are disjoint: the critic loss sees the codes detached and the policy
-        # loss sees the critic frozen, so one backward pass serves both.
-        self.critic_opt.zero_grad(set_to_none=True)
-        self.policy_opt.zero_grad(set_to_none=True)
-        (critic_loss + policy_loss).backward()
-        self.critic_opt.step()
-        self.policy_opt.step()
-        if self.config.finetune_codebook:
-            self.project_codebook()
-
         # Alpha toward the target divergence.
         kl = losses.kl_to_prior(log_pi.detach(), log_prior)
         alpha_loss = losses.alpha_loss(self.log_alpha, kl, cfg.delta)
-        self.alpha_opt.zero_grad(set_to_none=True)
-        alpha_loss.backward()
-        self.alpha_opt.step()
+        # The gradients are disjoint: the critic loss sees the codes detached, the policy loss
+        # sees the critic frozen and alpha detached, the alpha loss sees KL detached.
+        self.opt.zero_grad(set_to_none=True)
+        (critic_loss + policy_loss + alpha_loss).backward()
+        self.opt.step()
+        if self.config.finetune_codebook:
+            self.project_codebook()
 
         polyak_update(self._target_params, self._critic_params, cfg.tau)
         return {

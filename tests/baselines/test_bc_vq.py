@@ -122,7 +122,8 @@ def test_mlp_skill_sac_trains_the_mlp_policy_with_skillsac_update() -> None:
     agent = SkillSAC(model, TrainConfig(critic_hidden=16, critic_layers=1, critic_embed_dim=4,
                                         critic_code_hidden=4, skill_horizon=5), prior=prior)
     assert isinstance(agent.policy, MLPSkillPrior) and isinstance(agent.prior, MLPSkillPrior)
-    opt_params = {id(p) for g in agent.policy_opt.param_groups for p in g["params"]}
+    opt_params = {id(p) for g in agent.opt.param_groups if g["name"] != "critic"
+                  and g["name"] != "alpha" for p in g["params"]}
     assert opt_params == {id(p) for p in [*agent.policy.parameters(), agent.codebook]}
     rng = np.random.default_rng(0)
     batch = Batch(rng.normal(size=(32, 3)).astype(np.float32), rng.integers(0, 4, 32),

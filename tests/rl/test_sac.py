@@ -87,7 +87,7 @@ def test_codebook_frozen_when_finetuning_is_off(fake_skill_model) -> None:
     for seed in range(3):
         agent.update(_random_batch(32, 3, 4, 2, seed))
     assert torch.equal(agent.codebook.detach(), codebook) and agent.codebook.grad is None
-    assert all(p is not agent.codebook for g in agent.policy_opt.param_groups for p in g["params"])
+    assert id(agent.codebook) not in agent.learning_rates()
 
 
 def test_nearest_code_distance_by_hand() -> None:
@@ -115,13 +115,17 @@ def test_codebook_stays_inside_its_trust_region(fake_skill_model, radius) -> Non
 
 def test_codebook_and_routers_have_their_own_learning_rates(fake_skill_model) -> None:
     _, agent = _agent(fake_skill_model, policy_lr=1e-3, codebook_lr=2e-5, router_lr=4e-4)
-    lrs = {id(p): g["lr"] for g in agent.policy_opt.param_groups for p in g["params"]}
-    assert len(lrs) == len(list(agent.policy.parameters())) + 1
+    lrs = agent.learning_rates()
+    critic = list(agent.critic.parameters())
+    assert len(lrs) == len(list(agent.policy.parameters())) + 1 + len(critic) + 1
     assert lrs[id(agent.codebook)] == 2e-5
+    assert lrs[id(agent.log_alpha)] == agent.config.alpha_lr
+    assert all(lrs[id(p)] == agent.config.critic_lr for p in critic)
+    assert id(agent.prior.leaf_logits) not in lrs
     assert lrs[id(agent.policy.leaf_logits)] == 1e-3
     assert lrs[id(agent.policy.inner_weight)] == lrs[id(agent.policy.inner_bias)] == 4e-4
     _, agent = _agent(fake_skill_model, policy_lr=1e-3)  # router_lr None: the policy's
-    lrs = {id(p): g["lr"] for g in agent.policy_opt.param_groups for p in g["params"]}
+    lrs = agent.learning_rates()
     assert all(lrs[id(p)] == 1e-3 for p in agent.policy.parameters())
     with pytest.raises(SkillTreeError, match="codebook_radius must be >= 0"):
         _agent(fake_skill_model, codebook_radius=-1.0)
