@@ -8,14 +8,18 @@ checkpoint helpers, evaluation, and `train`, the loop.
   the policy loss through Q(s, Z[k]) unless ``finetune_codebook=False``).
 - Losses (`skilltree.rl.losses`) use exact expectations over the K skills; alpha is tuned toward
   the target divergence ``delta`` with KL(pi || prior).
-- Critic (`skilltree.rl.critic`): twin factorised critics Q(s, z) = <phi(s), psi(z)> + b(s).
-  One full update (critics, policy + codebook, alpha, targets; batch 256, D = 13, K = 16,
-  Dz = 10, depth-6 tree, 5 x 256 trunks, torch 1 thread) measured on the shared 2-core dev
-  machine under a load average of ~3: factorised 54 ms, K-headed Q(s) -> R^K 50 ms (but no
-  gradient to the codebook), MLP(cat(s, z)) for all K skills 883 ms. The trunks dominate, so
-  the factorised critic buys codebook fine-tuning for ~8% over the K-headed one. On an idle
-  machine every figure is roughly 2-4x smaller. Lower ``updates_per_step`` or the critic size to
-  trade sample efficiency for wall time.
+- Critic (`skilltree.rl.critic`): twin factorised critics Q(s, z) = <phi(s), psi(z)> + b(s),
+  stacked so each layer of both runs as one batched matmul. One full update (critics, policy +
+  codebook, alpha, targets; batch 256, D = 13, K = 16, Dz = 10, depth-6 tree, torch 1 thread)
+  costs 18.7 ms with 2 x 256 trunks and ~43 ms with the authors' 5 x 256 (the other core busy;
+  `benchmarks/bench_sac_update.py`). An early measurement under a load average of ~3 put the
+  alternatives at: K-headed Q(s) -> R^K ~8% cheaper than factorised (but no gradient to the
+  codebook), MLP(cat(s, z)) over all K skills ~16x dearer. Lower ``updates_per_step`` or the
+  critic size to trade sample efficiency for wall time.
+- One update builds all three losses from the same parameters and steps them together with one
+  backward pass and one Adam over named parameter groups (as the original SAC does); the policy
+  reuses the critic step's trunk outputs and the frozen prior's log-probabilities are computed
+  once per batch.
 - Exact resume: a checkpoint holds networks, optimiser states (tensors in safetensors, the rest
   JSON), alpha, counters, the replay buffer, every RNG (NumPy Generator states as JSON, the torch
   RNG as a tensor) and the in-flight rollout (env state via ``get_state``). A run killed after a

@@ -43,12 +43,13 @@ def _continuous(cfg: TrainConfig) -> ContinuousLearner:
 
 
 CASES = {
-    # vq-spirl: 2 envs x 10-step skills, 560 env steps per checkpoint
-    "discrete": (_discrete, dict(skill_horizon=10, total_env_steps=1680, checkpoint_every=560,
-                                 eval_every=840), 600),
-    # bc-sac: flat, one env step per transition
-    "continuous": (_continuous, dict(skill_horizon=1, total_env_steps=600, checkpoint_every=200,
-                                     eval_every=300), 250),
+    # vq-spirl: 2 envs x 10-step skills; killed at 840 env steps, after the checkpoint and
+    # the evaluation (a best policy) at 560
+    "discrete": (_discrete, dict(skill_horizon=10, total_env_steps=1120, checkpoint_every=560,
+                                 eval_every=560), 420),
+    # bc-sac: flat, one env step per transition; killed at 300, after both at 200
+    "continuous": (_continuous, dict(skill_horizon=1, total_env_steps=400, checkpoint_every=200,
+                                     eval_every=200), 150),
 }
 
 
@@ -57,7 +58,7 @@ def test_train_online_resume_equals_uninterrupted(tmp_path, case, kill_after) ->
     make, kw, kill_calls = CASES[case]
     cfg = TrainConfig(num_envs=2, batch_size=16, warmup_transitions=16, critic_hidden=16,
                       critic_layers=1, critic_embed_dim=8, critic_code_hidden=8,
-                      eval_episodes=2, log_every=100, seed=3, **kw)
+                      eval_episodes=2, log_every=100, seed=3, updates_per_step=0.5, **kw)
 
     def factory(n, s):
         return BatchedMiniKitchen(n, seed=s)
