@@ -68,9 +68,6 @@ class PretrainConfig:
     """Steps of each window on which the decoder is scored (random, distinct); 0 = all h.
     Fewer steps per window with more windows per batch spends the same compute on more varied
     data (consecutive steps of one window are nearly redundant)."""
-    decoder_obs_noise: float = 0.0
-    """Std of Gaussian noise added to the decoder's normalised input states in training (0 =
-    off): the decoder then also sees states slightly off the demonstrations, as in closed loop."""
     lr: float = 1e-3
     """RAdam learning rate (authors' code: RAdam 1e-3)."""
     lr_schedule: Literal["constant", "cosine"] = "cosine"
@@ -99,6 +96,9 @@ class PretrainConfig:
     """Decoder normalisation; 'layer' behaves identically in training and execution."""
     prior_depth: int = 6
     """Depth of the soft-decision-tree skill prior (paper: 6)."""
+    obs_clip: float | None = 10.0
+    """Normalised states are clipped to +-this in every stage (None: off); see
+    `SkillModelConfig.obs_clip`."""
     prior_refit_steps: int = 3000
     """Extra steps, after the joint training, that fit the tree prior alone to the FINAL
     encoder's code index of every training window (0 = off). The objective is the joint one's
@@ -147,6 +147,7 @@ class PretrainConfig:
             decoder_layers=self.decoder_layers,
             decoder_norm=self.decoder_norm,
             prior_depth=self.prior_depth,
+            obs_clip=self.obs_clip,
             beta=self.beta,
             feature_names=None if feature_names is None else tuple(feature_names),
         )
@@ -433,10 +434,9 @@ def _pretrain(
             obs_np, act_np = sampler.sample(config.batch_size)
             obs, act = torch.from_numpy(obs_np), torch.from_numpy(act_np)
             dec_steps = _decoder_steps(sampler.rng, config)
-            noise = _decoder_noise(sampler.rng, config, obs.shape[-1])
             if ts.step == 0:
                 _init_codebook_from_data(model, obs, act, ts.revive_gen)
-            out = model.compute_losses(obs, act, dec_steps, noise)
+            out = model.compute_losses(obs, act, dec_steps)
             opt.zero_grad(set_to_none=True)
             out.total.backward()
             for group in opt.param_groups:
@@ -564,16 +564,6 @@ def _decoder_steps(rng: np.random.Generator, config: PretrainConfig) -> torch.Te
         return None
     keys = rng.random((config.batch_size, h))
     return torch.from_numpy(np.argsort(keys, axis=1)[:, :m].astype(np.int64))
-
-
-def _decoder_noise(rng: np.random.Generator, config: PretrainConfig, obs_dim: int
-                   ) -> torch.Tensor | None:
-    """(B, m, obs_dim) decoder input noise from the sampler's RNG (checkpointed), or None."""
-    if config.decoder_obs_noise <= 0:
-        return None
-    m = config.decoder_steps if 0 < config.decoder_steps < config.horizon else config.horizon
-    noise = rng.standard_normal((config.batch_size, m, obs_dim), dtype=np.float32)
-    return torch.from_numpy(noise * np.float32(config.decoder_obs_noise))
 
 
 @torch.no_grad()

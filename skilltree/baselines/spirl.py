@@ -155,11 +155,12 @@ class GaussianMLP(nn.Module):
 
 
 class ObsNormalizer(nn.Module):
-    """(obs - mean) / std with dataset statistics; near-constant features are only centred."""
+    """(obs - mean) / std with dataset statistics, clipped to +-``clip`` like SkillTree's
+    (`SkillModelConfig.obs_clip`); near-constant features are only centred."""
 
-    def __init__(self, obs_dim: int, eps: float = 1e-4):
+    def __init__(self, obs_dim: int, eps: float = 1e-4, clip: float | None = 10.0):
         super().__init__()
-        self.eps = eps
+        self.eps, self.clip = eps, clip
         self.register_buffer("mean", torch.zeros(obs_dim))
         self.register_buffer("std", torch.ones(obs_dim))
 
@@ -172,7 +173,8 @@ class ObsNormalizer(nn.Module):
         return self
 
     def forward(self, obs: torch.Tensor | np.ndarray) -> torch.Tensor:
-        return (torch.as_tensor(obs, dtype=torch.float32) - self.mean) / self.std
+        z = (torch.as_tensor(obs, dtype=torch.float32) - self.mean) / self.std
+        return z if self.clip is None else z.clamp(-self.clip, self.clip)
 
 
 @dataclass(frozen=True)

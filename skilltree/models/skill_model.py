@@ -71,6 +71,14 @@ class SkillModelConfig:
     norm_eps: float = 1e-4
     """A feature whose dataset std is below this is treated as constant: centred, divided by 1
     (dividing by a near-zero std would blow up any state that differs from the data)."""
+    obs_clip: float | None = 10.0
+    """Normalised states are clipped to [-obs_clip, obs_clip] (None: no clip), as Gymnasium's
+    NormalizeObservation / SB3's VecNormalize do. Every stage reads states through this model's
+    normalisation, so the decoder, prior, policy, critic and distillation all see the same
+    clipped values. Why: RL visits states the play data never shows; on Franka Kitchen a tipped
+    kettle's quaternion is ~1,200 dataset stds away, and the critic extrapolating there
+    diverged (TD loss 2e-3 -> 6e7 in 120k env steps). The MiniKitchen play data stays within
+    4.8 stds, so there the clip is the identity on the data."""
     feature_names: tuple[str, ...] | None = None
     """Names of the observation features (used by the prior's explanations)."""
 
@@ -237,7 +245,9 @@ class SkillModel(nn.Module):
             raise ValueError(
                 f"observation last dim {obs.shape[-1]} != obs_dim {self.config.obs_dim}"
             )
-        return (obs - self.obs_mean) / self.obs_std
+        z = (obs - self.obs_mean) / self.obs_std
+        clip = self.config.obs_clip
+        return z if clip is None else z.clamp(-clip, clip)
 
     # -- the VQ-VAE pieces ----------------------------------------------------------------------
     def encode(self, obs_win: torch.Tensor, act_win: torch.Tensor) -> torch.Tensor:
@@ -280,7 +290,6 @@ class SkillModel(nn.Module):
         obs_win: torch.Tensor,
         act_win: torch.Tensor,
         decoder_steps: torch.Tensor | None = None,
-        obs_noise: torch.Tensor | None = None,
     ) -> SkillLosses:
         """Stage-1 losses on a batch of windows, (B, h+1, obs_dim) states and (B, h, act_dim).
 
@@ -288,9 +297,6 @@ class SkillModel(nn.Module):
         instead of all h (an unbiased estimate of the same mean action error; consecutive steps
         of a window are nearly redundant, so more windows with fewer steps each learn more per
         unit of compute).
-        `obs_noise` (B, m, obs_dim), optional: added to the decoder's NORMALISED input states
-        (not the encoder's or the prior's), so the decoder also learns the demonstrated action
-        at states near the data, the ones a closed-loop roll-out drifts into.
 
         Action targets are clipped to the tanh range [-1, 1] (environments clip actions anyway).
         The prior's input is a data state and its target a detached index, so its cross entropy
@@ -308,10 +314,7 @@ class SkillModel(nn.Module):
             obs_steps, act_steps = obs_steps[rows, decoder_steps], act_win[rows, decoder_steps]
         m = act_steps.shape[1]
         z_steps = z_q_st[:, None, :].expand(b, m, z_q_st.shape[-1]).reshape(b * m, -1)
-        dec_in = self.normalize_obs(obs_steps)
-        if obs_noise is not None:
-            dec_in = dec_in + obs_noise
-        pred = torch.tanh(self.decoder(torch.cat([dec_in.reshape(b * m, -1), z_steps], -1)))
+        pred = self.decode(obs_steps.reshape(b * m, -1), z_steps)
         recon = F.mse_loss(pred, act_steps.reshape(b * m, -1).clamp(-1.0, 1.0))
         cb, commit = vq.codebook_loss(z_e, z_q), vq.commitment_loss(z_e, z_q)
         target = idx.detach()
@@ -345,6 +348,7 @@ class SkillModel(nn.Module):
         raw = {k: v for k, v in meta["config"].items() if k in known}
         if raw.get("feature_names") is not None:
             raw["feature_names"] = tuple(raw["feature_names"])
+        raw.setdefault("obs_clip", None)  # written before the clip existed: trained without it
         model = cls(SkillModelConfig(**raw))
         state = load_tensors(prefix + ".safetensors")
         try:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from skilltree.errors import ArtifactError
+from skilltree.io import read_json, write_json
 from skilltree.models.skill_model import SkillModel, SkillModelConfig
 
 OBS, ACT, H = 5, 3, 4
@@ -126,6 +127,24 @@ def test_normalisation_statistics_and_constant_features() -> None:
     assert torch.all(m.normalize_obs(x)[:, 4] == 0)
     with pytest.raises(ValueError, match="obs_dim"):
         m.normalize_obs(torch.zeros(2, OBS + 1))
+
+
+def test_normalised_states_are_clipped_and_old_files_load_unclipped(tmp_path) -> None:
+    m = SkillModel(tiny_config())
+    m.set_normalization(np.random.default_rng(0).normal(0.0, 1.0, (1000, OBS)).astype(np.float32))
+    far = m.obs_mean + torch.tensor([50.0, -50.0, 3.0, 0.0, 0.0]) * m.obs_std  # 50 stds away
+    z = m.normalize_obs(far[None])[0]
+    torch.testing.assert_close(z, torch.tensor([10.0, -10.0, 3.0, 0.0, 0.0]))
+    unclipped = SkillModel(tiny_config(obs_clip=None))
+    unclipped.load_state_dict(m.state_dict())
+    torch.testing.assert_close(unclipped.normalize_obs(far[None])[0][:2],
+                               torch.tensor([50.0, -50.0]), rtol=1e-4, atol=1e-4)
+    # A model file written before `obs_clip` existed was trained without a clip.
+    m.save(tmp_path / "m")
+    meta = read_json(tmp_path / "m.json")
+    del meta["config"]["obs_clip"]
+    write_json(tmp_path / "m.json", meta)
+    assert SkillModel.load(tmp_path / "m").config.obs_clip is None
 
 
 def test_layer_norm_decoder_does_not_depend_on_the_batch() -> None:
