@@ -16,6 +16,12 @@ number of tensor operations, not their arithmetic, so the two critics are one mo
 layer holds both members' weights, (2, in, out), and runs as one batched matmul: half the
 operations, optimiser tensors and Polyak lerps of two separate networks. Each member is
 initialised exactly like an `nn.Linear` stack, so the critics are still independent.
+
+Why layer norm. Without it the TD fixed point was unstable: in long runs the critic loss grew
+from ~1e-2 to ~1e6 and Q to ~5,000 (returns are at most 4) within ~50k env steps, and the policy
+collapsed with it (the "late drops"). A layer norm before every hidden ReLU bounds what the
+trunk can extrapolate, which is known to stabilise TD learning (e.g. Ball et al. 2023, RLPD;
+Gallici et al. 2024, PQN).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -40,6 +47,19 @@ class StackedLinear(nn.Module):
         return torch.baddbmm(self.bias, x, self.weight)
 
 
+class StackedLayerNorm(nn.Module):
+    """Layer normalisation over the last dim, with its own gain and bias per stacked member."""
+
+    def __init__(self, n: int, width: int, eps: float = 1e-5):
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(n, 1, width))
+        self.bias = nn.Parameter(torch.zeros(n, 1, width))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.addcmul(self.bias, F.layer_norm(x, x.shape[-1:], eps=self.eps), self.weight)
+
+
 def mlp(in_dim: int, hidden: int, layers: int, out_dim: int) -> nn.Sequential:
     """``layers`` hidden ReLU layers of width ``hidden``, then a linear output."""
     mods: list[nn.Module] = []
@@ -51,11 +71,18 @@ def mlp(in_dim: int, hidden: int, layers: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
-def _stack(nets: Sequence[nn.Sequential]) -> nn.Sequential:
-    """One stacked network from ``n`` MLPs of the same shape (their current weights)."""
+def _stack(nets: Sequence[nn.Sequential], layer_norm: bool = False) -> nn.Sequential:
+    """One stacked network from ``n`` MLPs of the same shape (their current weights), with a
+    layer norm before every hidden ReLU if ``layer_norm``."""
     mods: list[nn.Module] = []
-    for layer in zip(*nets, strict=True):
-        mods.append(StackedLinear(layer) if isinstance(layer[0], nn.Linear) else nn.ReLU())
+    layers = list(zip(*nets, strict=True))
+    for i, layer in enumerate(layers):
+        if isinstance(layer[0], nn.Linear):
+            mods.append(StackedLinear(layer))
+            if layer_norm and i + 1 < len(layers):
+                mods.append(StackedLayerNorm(len(nets), layer[0].out_features))
+        else:
+            mods.append(nn.ReLU())
     return nn.Sequential(*mods)
 
 
@@ -68,14 +95,14 @@ class TwinCritic(nn.Module):
     """
 
     def __init__(self, obs_dim: int, code_dim: int, hidden: int = 256, layers: int = 5,
-                 embed_dim: int = 64, code_hidden: int = 64):
+                 embed_dim: int = 64, code_hidden: int = 64, layer_norm: bool = True):
         super().__init__()
         self.embed_dim = embed_dim
         members = [(mlp(obs_dim, hidden, layers, embed_dim + 1), mlp(code_dim, code_hidden, 1,
                                                                      embed_dim))
                    for _ in range(2)]
-        self.phi = _stack([phi for phi, _ in members])
-        self.psi = _stack([psi for _, psi in members])
+        self.phi = _stack([phi for phi, _ in members], layer_norm)
+        self.psi = _stack([psi for _, psi in members], layer_norm)
 
     def trunk(self, obs: torch.Tensor) -> torch.Tensor:
         """phi_j(obs) for both critics, (2, B, E + 1)."""

@@ -114,6 +114,9 @@ class TrainConfig:
     """H, the dimension of the factorised critic's inner product (>= K keeps it expressive)."""
     critic_code_hidden: int = 64
     """Width of the critic's code network psi (one hidden layer)."""
+    critic_layer_norm: bool = True
+    """Layer norm before every hidden ReLU of phi and psi (see `skilltree.rl.critic`): without
+    it long runs' critics diverged and took the policy with them."""
     finetune_codebook: bool = True
     """Fine-tune the codebook through the policy loss (the decoder stays frozen)."""
     codebook_lr: float = 1e-4
@@ -206,7 +209,8 @@ class SkillSAC(nn.Module):
         self.register_buffer("codebook_nn_dist", nearest_code_distance(codebook))
         obs_dim = self.prior.in_features
         self.critic = TwinCritic(obs_dim, code_dim, config.critic_hidden, config.critic_layers,
-                                 config.critic_embed_dim, config.critic_code_hidden)
+                                 config.critic_embed_dim, config.critic_code_hidden,
+                                 config.critic_layer_norm)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.alpha_init)))
 
