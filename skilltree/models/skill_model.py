@@ -77,7 +77,7 @@ class SkillModelConfig:
     normalisation, so the decoder, prior, policy, critic and distillation all see the same
     clipped values. Why: RL visits states the play data never shows; on Franka Kitchen a tipped
     kettle's quaternion is ~1,200 dataset stds away, and the critic extrapolating there
-    diverged (TD loss 2e-3 -> 6e7 in 120k env steps). The MiniKitchen play data stays within
+    diverged (TD loss 2e-3 -> 5.5e7 in 126k env steps). The MiniKitchen play data stays within
     4.8 stds, so there the clip is the identity on the data."""
     feature_names: tuple[str, ...] | None = None
     """Names of the observation features (used by the prior's explanations)."""
