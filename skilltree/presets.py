@@ -40,11 +40,12 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
     # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
     # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
     # in the budget. The soft tree learns slowly at the authors' 3e-4: measured ACS on MKBL after
-    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. Fast
-    # routing is unstable, though: runs at 1e-2 and one at 3e-3 collapsed late (ACS ~3.8 -> ~1 in
-    # 15k env steps; with the codebook frozen too), as inner nodes grow sharp and flip whole
-    # regions to another subtree. The leaves learn at 3e-3 and the inner nodes at 3e-4: on the
-    # skills and seed of a collapsed 3e-3 run this stayed at 3.7-3.9 up to 150k env steps.
+    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. Runs
+    # at 1e-2 and one at 3e-3 collapsed late (ACS ~3.8 -> ~1 in 15k env steps; with the codebook
+    # frozen too), which was first blamed on sharp routing; the leaves learn at 3e-3 and the
+    # inner nodes at 3e-4, which stayed at 3.7-3.9 up to 150k env steps on the skills and seed
+    # of a collapsed 3e-3 run. The collapses were later traced to critic divergence and cured by
+    # the critic's layer norm (`skilltree.rl.critic`); the split rates were kept, not re-tested.
     "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
               "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
               "checkpoint_every": 25_000},
@@ -90,8 +91,8 @@ _KITCHEN_COMMON: dict[str, Any] = {
     # delta 1.5 is method.md's Kitchen value. Env-step budget: 500k steps. FrankaKitchen-v1
     # steps at ~236 steps/s on one idle core here (benchmarks/bench_kitchen_rl.py), so the
     # simulation alone is ~35 min of the budget. The critic is two 256-wide layers, not the
-    # authors' five: an update then costs ~20 ms instead of ~45 ms, which keeps RL within
-    # ~1.5x of raw simulation (the issue's target) at one update per 10-step skill transition.
+    # authors' five: an update then costs ~21 ms instead of ~48 ms (with its layer norm), which
+    # keeps RL at ~1.5x raw simulation (measured 1.52) at one update per 10-step transition.
     "train": {"delta": 1.5, "total_env_steps": 500_000, "critic_layers": 2,
               "eval_every": 100_000, "checkpoint_every": 50_000},
     # Kitchen episodes are 400 simulated steps, ~1.7 s each: the paper's 1,000 distillation

@@ -60,12 +60,18 @@ from skilltree.baselines.vq_spirl import (
     VQSpirlConfig,
     fit_mlp_prior,
 )
-from skilltree.errors import ArtifactError, SkillTreeError
+from skilltree.errors import SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
 from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json, write_text
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import HierarchicalCollector, Selector, run_episodes, summarize
-from skilltree.rl.sac import SkillSAC, TrainConfig, resume_fingerprint
+from skilltree.rl.sac import (
+    SkillSAC,
+    TrainConfig,
+    check_resume_fingerprint,
+    resume_fingerprint,
+    selection_score,
+)
 from skilltree.runs import MetricsLogger, RunDir, fingerprint
 from skilltree.seeding import (
     numpy_rng_state,
@@ -251,7 +257,7 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
             if steps >= st["next_eval"] or finished:
                 st["final"] = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
                 _log_eval(logger, steps, st["final"])
-                score = mean_acs(st["final"])
+                score = selection_score(st["final"])
                 if st["best_score"] is None or score >= st["best_score"]:
                     best_state = learner.policy_state()
                     st.update(best_score=score, best_step=steps, best_eval=st["final"])
@@ -296,10 +302,7 @@ def _load_online(path: Path, learner: OnlineLearner, collector: HierarchicalColl
                  config_fp: str) -> tuple[dict[str, Any], np.random.Generator,
                                           dict[str, torch.Tensor] | None]:
     meta = read_json(path / "online.json")
-    if meta["config_fingerprint"] != config_fp:
-        raise ArtifactError(f"{path}: checkpoint was written under another train configuration "
-                            f"(fingerprint {meta['config_fingerprint']} != {config_fp}); "
-                            f"start without --resume or use another run directory")
+    check_resume_fingerprint(path, meta["config_fingerprint"], config_fp)
     learner.load(path)
     collector.load_state(load_tensors(path / "collector.safetensors", as_numpy=True),
                          meta["collector"])
@@ -307,12 +310,6 @@ def _load_online(path: Path, learner: OnlineLearner, collector: HierarchicalColl
     restore_torch_rng(tensors["torch_rng"])
     best = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
     return meta["state"], restore_numpy_rng(meta["rng"]), best or None
-
-
-def mean_acs(result: dict[str, dict[str, float]]) -> float:
-    """`keep_best`'s score of one evaluation: mean ACS over the evaluation modes (for SkillTree,
-    `skilltree.rl.sac.selection_score` averages soft and hard routing the same way)."""
-    return float(np.mean([scalars["acs_mean"] for scalars in result.values()]))
 
 
 # -- one baseline run ----------------------------------------------------------------------------

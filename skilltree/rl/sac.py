@@ -330,26 +330,6 @@ class SkillSAC(nn.Module):
             "charts/codebook_shift": float(self.codebook_shift().max()),
         }
 
-    # -- persistence ----------------------------------------------------------------------------
-    def network_tensors(self) -> dict[str, torch.Tensor]:
-        out = {f"policy.{k}": v for k, v in self.policy.state_dict().items()}
-        out |= {f"critic.{k}": v for k, v in self.critic.state_dict().items()}
-        out |= {f"critic_target.{k}": v for k, v in self.critic_target.state_dict().items()}
-        out["codebook"] = self.codebook.detach()
-        out["log_alpha"] = self.log_alpha.detach()
-        return out
-
-    @torch.no_grad()
-    def load_network_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        for prefix, module in (("policy", self.policy), ("critic", self.critic),
-                               ("critic_target", self.critic_target)):
-            sd = {k[len(prefix) + 1:]: v for k, v in tensors.items()
-                  if k.startswith(prefix + ".")}
-            module.load_state_dict(sd)
-        self.codebook.copy_(tensors["codebook"])
-        self.log_alpha.copy_(tensors["log_alpha"])
-
-
 def nearest_code_distance(codebook: torch.Tensor) -> torch.Tensor:
     """Euclidean distance from each code to its nearest other code, (K,)."""
     dist = torch.cdist(codebook, codebook)
@@ -449,8 +429,9 @@ def _write_policy(agent: SkillSAC, paths: tuple[Path, Path]) -> None:
 
 
 def selection_score(result: dict[str, dict[str, float]]) -> float:
-    """What `keep_best` maximises: the mean of soft- and hard-routing ACS of one evaluation."""
-    return 0.5 * (result["soft"]["acs_mean"] + result["hard"]["acs_mean"])
+    """What `keep_best` maximises: the mean ACS over one evaluation's modes (here soft and hard
+    routing; the baselines' `train_online` uses it over theirs)."""
+    return float(np.mean([scalars["acs_mean"] for scalars in result.values()]))
 
 
 def load_trained_policy(run_dir: RunDir) -> tuple[SoftDecisionTree, torch.Tensor]:
@@ -465,19 +446,12 @@ def _save_checkpoint(path: Path, agent: SkillSAC, replay: ReplayBuffer,
                      collector: HierarchicalCollector, action_rng: np.random.Generator,
                      counters: dict[str, Any], config_fp: str) -> None:
     with atomic_dir(path) as tmp:
-        tensors = {f"net.{k}": v for k, v in agent.network_tensors().items()}
-        opt_json = {}
-        for name, opt in agent.optimizers().items():
-            t, rest = optimizer_to_flat(name, opt)
-            tensors |= {f"opt.{k}": v for k, v in t.items()}
-            opt_json[name] = rest
-        tensors["torch_rng"] = torch_rng_state()
-        save_tensors(tmp / "state.safetensors", tensors)
+        save_agent_state(tmp, agent, agent.optimizers(), {"torch_rng": torch_rng_state()})
         replay.save(tmp)
         arrays, collector_meta = collector.state()
         save_tensors(tmp / "collector.safetensors", arrays)
         write_json(tmp / "state.json", {
-            "config_fingerprint": config_fp, "counters": counters, "optimizers": opt_json,
+            "config_fingerprint": config_fp, "counters": counters,
             "action_rng": numpy_rng_state(action_rng), "collector": collector_meta,
         })
 
@@ -485,19 +459,19 @@ def _save_checkpoint(path: Path, agent: SkillSAC, replay: ReplayBuffer,
 def _load_checkpoint(path: Path, agent: SkillSAC, collector: HierarchicalCollector,
                      config_fp: str) -> tuple[ReplayBuffer, np.random.Generator, dict[str, Any]]:
     meta = read_json(path / "state.json")
-    if meta["config_fingerprint"] != config_fp:
-        raise ArtifactError(f"{path}: checkpoint was written under another train configuration "
-                            f"(fingerprint {meta['config_fingerprint']} != {config_fp}); "
-                            f"start without --resume or use another run directory")
-    tensors = load_tensors(path / "state.safetensors")
-    agent.load_network_tensors({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
-    opt_tensors = {k[4:]: v for k, v in tensors.items() if k.startswith("opt.")}
-    for name, opt in agent.optimizers().items():
-        optimizer_from_flat(name, opt, opt_tensors, meta["optimizers"][name])
-    restore_torch_rng(tensors["torch_rng"])
+    check_resume_fingerprint(path, meta["config_fingerprint"], config_fp)
+    restore_torch_rng(load_agent_state(path, agent, agent.optimizers())["torch_rng"])
     collector.load_state(load_tensors(path / "collector.safetensors", as_numpy=True),
                          meta["collector"])
     return ReplayBuffer.load(path), restore_numpy_rng(meta["action_rng"]), meta["counters"]
+
+
+def check_resume_fingerprint(path: Path, found: str, expected: str) -> None:
+    """Refuse to resume a checkpoint written under another train configuration."""
+    if found != expected:
+        raise ArtifactError(f"{path}: checkpoint was written under another train configuration "
+                            f"(fingerprint {found} != {expected}); start without --resume or "
+                            f"use another run directory")
 
 
 def resume_fingerprint(config: TrainConfig) -> str:

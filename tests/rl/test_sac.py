@@ -263,8 +263,8 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_
 
     for key in ("env_steps", "transitions", "updates", "alpha", "eval"):
         assert a[key] == b[key], key
-    sa = load_tensors(tmp_path / "a" / "checkpoints" / "train" / "state.safetensors")
-    sb = load_tensors(tmp_path / "b" / "checkpoints" / "train" / "state.safetensors")
+    sa = load_tensors(tmp_path / "a" / "checkpoints" / "train" / "agent.safetensors")
+    sb = load_tensors(tmp_path / "b" / "checkpoints" / "train" / "agent.safetensors")
     assert sa.keys() == sb.keys()
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
@@ -321,7 +321,7 @@ def test_real_skill_model_and_minikitchen_train_and_resume(tmp_path, kill_after)
         train(cfg, model(), killing_factory, tmp_path / "b", progress=False)
     b = train(cfg, model(), factory, tmp_path / "b", resume=True, progress=False)
     assert a["eval"] == b["eval"] and a["updates"] == b["updates"]
-    sa = load_tensors(tmp_path / "a" / "checkpoints" / "train" / "state.safetensors")
-    sb = load_tensors(tmp_path / "b" / "checkpoints" / "train" / "state.safetensors")
+    sa = load_tensors(tmp_path / "a" / "checkpoints" / "train" / "agent.safetensors")
+    sb = load_tensors(tmp_path / "b" / "checkpoints" / "train" / "agent.safetensors")
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
