@@ -1,9 +1,14 @@
 """Multi-seed sweeps: methods x seeds x environments, the paper's Table 1 and learning curves.
 
-A sweep plans one *cell* per (environment, method, seed), each with its own run directory
-``<runs_root>/<sweep name>/<env>/<method>/seed<k>``, and runs the cells in parallel: on a local
-process pool by default (one single-threaded worker per core), or as Ray tasks (``backend="ray"``,
-a local Ray instance or ``ray_address``). It is resumable at the cell level: a cell whose
+A sweep plans one *cell* per (environment, method, seed), each with its own run directory, and
+runs the cells in parallel: on a local process pool by default (one single-threaded worker per
+core), or as Ray tasks (``backend="ray"``, a local Ray instance or ``ray_address``). SkillTree
+and the built-in baselines share one run per (environment, seed), as `skilltree run` and
+`skilltree baseline` do: SkillTree's cell is ``<runs_root>/<sweep name>/<env>/seed<k>`` and each
+baseline's is beside it, ``seed<k>-<method>``, so VQ-SPiRL reuses SkillTree's skills and CART
+imitates the SPiRL cell's agent instead of training their own; such a cell waits until the cell
+it reuses has finished (`MethodSpec.needs`). Other registered methods run in
+``<env>/<method>/seed<k>``. It is resumable at the cell level: a cell whose
 ``sweep.done.json`` marker holds the fingerprint of the same configuration and whose
 ``results.json`` exists is not run again, and the pipeline's own stage markers and checkpoints
 resume a cell that was interrupted half-way. A cell that raises (or whose worker dies) is recorded
@@ -14,7 +19,8 @@ table, the learning curves, the wall time), ``results.md`` (Table 1 per environm
 std over seeds, the pooled std over all episodes, leaves) and ``learning_curves.png`` / ``.svg``
 (evaluation ACS against environment steps, mean +- std over seeds, one line per method).
 
-A *method* is a function ``run(cfg: Config) -> None`` that fills ``cfg.run_dir_path`` with a
+A *method* is a function ``run(cfg: Config) -> None`` that fills its cell's run directory
+(``cfg.run_dir_path`` plus the method's `MethodSpec.suffix`) with a
 ``results.json`` in the pipeline's format (``rows`` of ``PolicyResult.to_dict()``) and logs its
 evaluation ACS to ``metrics.csv``. SkillTree is ``pipeline.run_run``; the baselines call
 ``skilltree.baselines.runner.run_baseline``; `register_method` adds others.
@@ -86,6 +92,9 @@ class SweepConfig:
     """Address of a running Ray cluster (`ray.init(address=...)`); None starts a local instance."""
     ray_cpus_per_cell: float = 1.0
     """CPUs Ray reserves for each cell."""
+    threads_per_cell: int = 1
+    """torch threads of every cell's stages (it replaces pretrain, train and baselines
+    `num_threads`): cells run side by side, one per core, and extra threads only contend."""
     resume: bool = True
     """Continue a cell interrupted mid-stage from its last checkpoint instead of restarting it."""
     aggregate_only: bool = False
@@ -111,7 +120,7 @@ class MethodSpec:
     """How the sweep runs one method and where it finds the method's learning curve."""
 
     run: Callable[[Config], Any]
-    """Runs one cell: fills `cfg.run_dir_path` with results.json (and metrics.csv)."""
+    """Runs one cell: fills `cfg.run_dir_path` + `suffix` with results.json (and metrics.csv)."""
     curve_metric: str = "eval/acs_mean"
     """metrics.csv scalar plotted against environment steps in the learning-curve figure."""
     curve_stage: str | None = None
@@ -120,6 +129,12 @@ class MethodSpec:
     """Run once per dataset in the driver, before any cell (shared inputs, e.g. the play data)."""
     available: Callable[[], str | None] = lambda: None
     """Returns why the method cannot run here (a one-line reason), or None when it can."""
+    suffix: str | None = None
+    """None: the cell runs in ``<env>/<method>/seed<k>``. A string: in ``<env>/seed<k><suffix>``,
+    beside the SkillTree run of the same env and seed (how baselines find what they reuse)."""
+    needs: tuple[str, ...] = ()
+    """Methods whose cell of the same env and seed must finish first when both are in the sweep
+    (the runs this one reuses); if that cell fails, this one trains what it needs itself."""
 
 
 def prepare_dataset(cfg: Config) -> None:
@@ -157,10 +172,12 @@ def _baselines_available() -> str | None:
 
 METHODS: dict[str, MethodSpec] = {
     "skilltree": MethodSpec(run=_run_skilltree, curve_metric="eval_soft/acs_mean",
-                            curve_stage="train", prepare=prepare_dataset),
+                            curve_stage="train", prepare=prepare_dataset, suffix=""),
     **{name: MethodSpec(run=_BaselineRun(name), curve_metric="eval/acs_mean",
-                        prepare=prepare_dataset, available=_baselines_available)
-       for name in ("spirl", "vq-spirl", "bc-sac", "cart")},
+                        prepare=prepare_dataset, available=_baselines_available,
+                        suffix=f"-{name}", needs=needs)
+       for name, needs in (("spirl", ()), ("vq-spirl", ("skilltree",)), ("bc-sac", ()),
+                           ("cart", ("spirl",)))},
 }
 """The methods `skilltree sweep --methods` knows; `register_method` adds to it."""
 
@@ -182,10 +199,15 @@ class Cell:
     config: Config
     run: Callable[[Config], Any]
     fingerprint: str
+    suffix: str = ""
+    """Appended to the config's run directory name (a baseline's ``-<method>``)."""
+    needs: tuple[str, ...] = ()
+    """Methods of the same env and seed that must finish first (see `MethodSpec.needs`)."""
 
     @property
     def run_dir(self) -> Path:
-        return self.config.run_dir_path
+        path = self.config.run_dir_path
+        return path.with_name(path.name + self.suffix)
 
     @property
     def key(self) -> tuple[str, str, int]:
@@ -267,16 +289,38 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
     for env in sweep.envs:
         base = build_config(env=env, budget=sweep.budget, file_overrides=shared)
         env_name = base.preset.name
+        base = with_threads(base, sweep.threads_per_cell)
         for method in sweep.methods:
+            spec = methods[method]
+            folder = sweep.root / env_name
             for seed in sweep.seeds:
-                cfg = replace(base, seed=int(seed), runs_root=sweep.root / env_name / method,
+                cfg = replace(base, seed=int(seed),
+                              runs_root=folder if spec.suffix is not None else folder / method,
                               run_name=f"seed{seed}", resume=sweep.resume, progress=False)
                 cells.append(Cell(env=env_name, method=method, seed=int(seed), config=cfg,
-                                  run=methods[method].run,
-                                  fingerprint=cell_fingerprint(method, cfg)))
+                                  run=spec.run, fingerprint=cell_fingerprint(method, cfg),
+                                  suffix=spec.suffix or "",
+                                  needs=tuple(m for m in spec.needs if m in sweep.methods)))
     if len({c.key for c in cells}) != len(cells):
         raise SkillTreeError(f"environments {list(sweep.envs)} name the same preset twice")
     return cells
+
+
+def with_threads(cfg: Config, threads: int) -> Config:
+    """`cfg` with every stage's torch thread count set to `threads`."""
+    if threads < 1:
+        raise SkillTreeError(f"threads_per_cell must be >= 1, got {threads}")
+    return replace(cfg, pretrain=replace(cfg.pretrain, num_threads=threads),
+                   train=replace(cfg.train, num_threads=threads),
+                   baselines=replace(cfg.baselines, num_threads=threads))
+
+
+def next_ready(queue: list[Cell], waiting: set[tuple[str, str, int]]) -> Cell | None:
+    """Pop the first queued cell none of whose `needs` is still waiting (queued or running)."""
+    for i, cell in enumerate(queue):
+        if not any((cell.env, need, cell.seed) in waiting for need in cell.needs):
+            return queue.pop(i)
+    return None
 
 
 def is_cell_done(cell: Cell) -> bool:
@@ -366,7 +410,11 @@ def run_local(cells: Sequence[Cell], workers: int, on_done: OnDone,
             broken = False
             while (queue or running) and not broken:
                 while queue and len(running) < workers:
-                    cell = queue.pop(0)
+                    waiting = {c.key for c in queue} | {c.key for c in running.values()}
+                    cell = next_ready(queue, waiting)
+                    if cell is None and running:
+                        break  # the rest wait for cells now running
+                    cell = cell or queue.pop(0)  # a cycle of `needs`: run in order
                     running[pool.submit(execute_cell, cell)] = cell
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in finished:
@@ -401,8 +449,14 @@ def run_ray(cells: Sequence[Cell], on_done: OnDone, address: str | None = None,
                      object_store_memory=128 * 1024**2)
     try:
         task = ray.remote(num_cpus=cpus_per_cell, max_retries=0)(execute_cell)
-        pending = {task.remote(cell): cell for cell in cells}
-        while pending:
+        queue, pending = list(cells), {}
+        while queue or pending:
+            waiting = {c.key for c in queue} | {c.key for c in pending.values()}
+            while (cell := next_ready(queue, waiting)) is not None:
+                pending[task.remote(cell)] = cell  # Ray queues tasks beyond its CPUs itself
+            if not pending:  # a cycle of `needs`: run in order
+                cell = queue.pop(0)
+                pending[task.remote(cell)] = cell
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 cell = pending.pop(ref)

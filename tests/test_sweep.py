@@ -124,6 +124,52 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
 
 
 # -- running, resuming, failing -------------------------------------------------------------------
+@dataclass(frozen=True)
+class ReusingMethod:
+    """Writes results like FakeMethod; with `reads`, first checks that the run it reuses (the
+    same run directory with that suffix) has finished, as VQ-SPiRL and CART need."""
+
+    reads: str | None = None
+    delay: float = 0.0
+
+    def __call__(self, cfg: Config) -> None:
+        import time
+
+        time.sleep(self.delay)
+        base = cfg.run_dir_path
+        if self.reads is not None:
+            source = base.with_name(base.name + self.reads) / "results.json"
+            if not source.exists():
+                raise RuntimeError(f"{source} is not there yet")
+        mine = base.with_name(base.name + ("-late" if self.reads is not None else ""))
+        FakeMethod(1.0)(replace_run_dir(cfg, mine))
+
+
+def replace_run_dir(cfg: Config, path: Path) -> Config:
+    from dataclasses import replace
+
+    return replace(cfg, runs_root=path.parent, run_name=path.name)
+
+
+def test_shared_run_layout_threads_and_dependencies(tmp_path):
+    methods = {"early": MethodSpec(run=ReusingMethod(delay=1.0), suffix=""),
+               "late": MethodSpec(run=ReusingMethod(reads=""), suffix="-late",
+                                  needs=("early", "absent"))}
+    sweep = sweep_config(tmp_path, methods=("late", "early"), seeds=(0, 1), threads_per_cell=3)
+    cells = plan_cells(sweep, methods)
+    folder = tmp_path / "runs" / "s" / "minikitchen-mkbl"
+    assert [c.run_dir for c in cells] == [folder / "seed0-late", folder / "seed1-late",
+                                          folder / "seed0", folder / "seed1"]
+    assert cells[0].needs == ("early",) and cells[2].needs == ()  # absent from the sweep
+    cfg = cells[0].config
+    assert cfg.pretrain.num_threads == cfg.train.num_threads == cfg.baselines.num_threads == 3
+    # "late" is listed first and both workers are free, yet it waits for "early" of its seed.
+    report = run_sweep(sweep, methods)
+    assert report["counts"]["done"] == 4, report["cells"]
+    assert (folder / "seed1-late" / "results.json").exists()
+    assert plan_cells(sweep_config(tmp_path, methods=("late",)), methods)[0].needs == ()
+
+
 def test_sweep_runs_each_cell_once_and_skips_finished_cells(tmp_path):
     prepared = []
     methods = fake_methods()
@@ -308,3 +354,24 @@ def test_skilltree_tiny_sweep_end_to_end(tmp_path, monkeypatch):
     assert curve["metric"] == "eval_soft/acs_mean" and curve["seeds"] == 2 and curve["steps"]
     again = run_sweep(sweep)
     assert again["counts"]["skipped"] == 2 and again["table"] == report["table"]
+
+
+def test_tiny_sweep_with_baselines_reuses_the_runs_it_shares(tmp_path, monkeypatch):
+    """SkillTree and the four baselines in one (env, seed) run, as `skilltree baseline` lays
+    them out: VQ-SPiRL reads SkillTree's skills and CART the SPiRL cell's agent (no own copy)."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    sweep = SweepConfig(name="bl", methods=("cart", "vq-spirl", "skilltree", "spirl", "bc-sac"),
+                        seeds=(0,), budget="tiny", runs_root=tmp_path / "runs", workers=2,
+                        progress=False)
+    report = run_sweep(sweep)
+    assert report["counts"]["done"] == 5, report["cells"]
+    run = tmp_path / "runs" / "bl" / "minikitchen-mkbl"
+    assert sorted(p.name for p in run.iterdir()) == [
+        "seed0", "seed0-bc-sac", "seed0-cart", "seed0-spirl", "seed0-vq-spirl"]
+    vq = json.loads((run / "seed0-vq-spirl" / "train.json").read_text())
+    assert vq["skills_from"] == str(run / "seed0")
+    assert not (run / "seed0-vq-spirl" / "checkpoints" / "skill_model.safetensors").exists()
+    cart = json.loads((run / "seed0-cart" / "cart.json").read_text())
+    assert cart["teacher_run_dir"] == str(run / "seed0-spirl")
+    methods = {r["method"] for r in report["table"]}
+    assert methods == {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"}
