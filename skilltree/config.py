@@ -25,7 +25,7 @@ from skilltree.explain.report import ExplainConfig
 from skilltree.presets import EnvPreset, resolve_budget, resolve_preset
 from skilltree.pretrain import PretrainConfig
 from skilltree.rl.sac import TrainConfig
-from skilltree.runs import fingerprint
+from skilltree.runs import fingerprint, result_fields
 
 
 @dataclass
@@ -100,9 +100,7 @@ class Config:
         for s in upto:
             if s == "collect" and self.dataset is not None:
                 continue  # an external dataset is identified by its id alone
-            parts[s] = asdict(getattr(self, s))
-        # How many processes generate the data does not change the data.
-        parts.get("collect", {}).pop("workers", None)
+            parts[s] = result_fields(getattr(self, s))
         return fingerprint(parts)
 
     def to_dict(self) -> dict[str, Any]:

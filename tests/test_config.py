@@ -74,3 +74,8 @@ def test_stage_fingerprints_track_upstream_changes():
     reseeded = apply_overrides(base, {"seed": 1})
     assert base.stage_fingerprint("collect") == reseeded.stage_fingerprint("collect")
     assert base.stage_fingerprint("pretrain") != reseeded.stage_fingerprint("pretrain")
+    # Thread and worker counts change speed, not results: no stage reruns for them.
+    faster = apply_overrides(base, {"collect": {"workers": 7}, "pretrain": {"num_threads": 3},
+                                    "train": {"num_threads": 5}})
+    assert all(base.stage_fingerprint(s) == faster.stage_fingerprint(s)
+               for s in ("collect", "pretrain", "train", "explain"))

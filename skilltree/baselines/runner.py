@@ -72,7 +72,7 @@ from skilltree.rl.sac import (
     resume_fingerprint,
     selection_score,
 )
-from skilltree.runs import MetricsLogger, RunDir, fingerprint
+from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
 from skilltree.seeding import (
     numpy_rng_state,
     restore_numpy_rng,
@@ -330,12 +330,12 @@ class _Run:
         cfg = self.cfg
         parts: dict[str, Any] = {
             "method": self.name, "stage": stage, "dataset": cfg.dataset_ref(), "seed": cfg.seed,
-            "env": cfg.preset.name, "pretrain": asdict(cfg.pretrain),
-            "collect": None if cfg.dataset is not None else asdict(cfg.collect),
+            "env": cfg.preset.name, "pretrain": result_fields(cfg.pretrain),
+            "collect": None if cfg.dataset is not None else result_fields(cfg.collect),
             "section": _section(self.bcfg, self.name, stage),
         }
         if stage in ("train", "evaluate"):
-            parts["train"] = asdict(cfg.train)
+            parts["train"] = result_fields(cfg.train)
         if stage == "evaluate":
             parts["evaluate"] = asdict(cfg.evaluate)
         if self.name == "cart":

@@ -39,7 +39,7 @@ import copy
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -60,7 +60,7 @@ from skilltree.rl.rollout import (
     summarize,
     tree_selector,
 )
-from skilltree.runs import MetricsLogger, RunDir, fingerprint
+from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
 from skilltree.seeding import (
     numpy_rng_state,
     restore_numpy_rng,
@@ -145,8 +145,11 @@ class TrainConfig:
     """Log averaged update scalars every this many env steps."""
     seed: int = 0
     """Seed of network initialisation, rollouts, replay sampling and evaluation."""
-    num_threads: int = 1
-    """torch intra-op threads during training (restored afterwards); see PretrainConfig."""
+    num_threads: int = 2
+    """torch intra-op threads during training (restored afterwards). 2 uses both cores of a
+    2-core machine (one update: 21.1 -> 14.9 ms, MiniKitchen preset, idle dev box); use 1 when
+    another job shares the cores, where 2 threads thrash (see PretrainConfig). The sweep sets 1
+    per cell. Results do not depend on it (bitwise the same after 200 updates, 1 vs 2)."""
 
 
 class SkillModelLike(Protocol):
@@ -476,7 +479,7 @@ def check_resume_fingerprint(path: Path, found: str, expected: str) -> None:
 
 def resume_fingerprint(config: TrainConfig) -> str:
     """Fingerprint of what a resumed run must share; the budget may be extended on resume."""
-    d = asdict(config)
+    d = result_fields(config)
     d.pop("total_env_steps")
     return fingerprint(d)
 

@@ -151,6 +151,22 @@ def test_td_target_bootstraps_on_truncation_not_termination(fake_skill_model) ->
     assert y[1].item() == pytest.approx(0.5 + 0.9**0.5 * v.item(), rel=1e-5)
 
 
+def test_thread_count_does_not_change_updates(fake_skill_model) -> None:
+    """What lets fingerprints leave `num_threads` out (skilltree.runs.EXECUTION_FIELDS)."""
+    states, previous = [], torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            _, agent = _agent(fake_skill_model, batch_size=256, critic_hidden=256)
+            for i in range(20):
+                agent.update(_random_batch(256, 3, 4, 2, seed=i))
+            states.append(agent.state_dict())
+    finally:
+        torch.set_num_threads(previous)
+    for name, value in states[0].items():
+        assert torch.equal(value, states[1][name]), name
+
+
 def test_alpha_falls_while_kl_is_below_delta(fake_skill_model) -> None:
     _, agent = _agent(fake_skill_model, delta=1.5, alpha_init=1.0)
     agent.update(_random_batch(32, 3, 4, 2))
