@@ -46,9 +46,13 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
     # inner nodes at 3e-4, which stayed at 3.7-3.9 up to 150k env steps on the skills and seed
     # of a collapsed 3e-3 run. The collapses were later traced to critic divergence and cured by
     # the critic's layer norm (`skilltree.rl.critic`); the split rates were kept, not re-tested.
+    # 16 envs and 0.75 updates per high-level transition bring the default Stage 2 under five
+    # minutes on 2 cores (8 envs and 1.0: 309 s idle with 2 threads): 16 envs halve the
+    # per-step overhead of collection and evaluation, and the updates (~85% of the time) drop
+    # by a quarter. Measured on MKBL, 3 seeds x 100 episodes: see the README.
     "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
               "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
-              "checkpoint_every": 25_000},
+              "checkpoint_every": 25_000, "num_envs": 16, "updates_per_step": 0.75},
     "distill": {"dc_threshold": 2},
 }
 
@@ -131,7 +135,7 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
                      "checkpoint_every": 10, "log_every": 10, "prior_refit_steps": 20},
         "train": {"total_env_steps": 1600, "num_envs": 4, "warmup_transitions": 32,
                   "batch_size": 32, "eval_every": 800, "eval_episodes": 4,
-                  "checkpoint_every": 800, "log_every": 400},
+                  "checkpoint_every": 800, "log_every": 400, "num_threads": 1},
         "distill": {"episodes": 8},
         "evaluate": {"episodes": 4, "num_envs": 4},
         "explain": {"episodes_per_skill": 1, "label_windows": 500},

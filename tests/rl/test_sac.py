@@ -23,7 +23,7 @@ from skilltree.rl.sac import (
 from skilltree.runs import RunDir, read_metrics
 
 SMALL = dict(batch_size=16, critic_hidden=32, critic_layers=2, critic_embed_dim=8,
-             critic_code_hidden=8)
+             critic_code_hidden=8, num_threads=1)  # pytest -n 2 runs two tests at once
 
 
 def _random_batch(n: int, obs_dim: int, k: int, horizon: int, seed: int = 0) -> Batch:
@@ -178,7 +178,7 @@ def _toy_config(**kw) -> TrainConfig:
                 alpha_lr=3e-3, gamma=0.5, warmup_transitions=64, critic_hidden=64,
                 critic_layers=2, critic_embed_dim=8, critic_code_hidden=16,
                 finetune_codebook=False, eval_every=10**9, checkpoint_every=10**9,
-                eval_episodes=16, log_every=400, seed=0)
+                eval_episodes=16, log_every=400, seed=0, num_threads=1)
     return TrainConfig(**{**base, **kw})
 
 
