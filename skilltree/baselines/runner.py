@@ -13,7 +13,7 @@ step 0 = the initial policy), ``results.json`` (``rows`` of `PolicyResult.to_dic
 ``results.md``. Each stage writes ``<stage>.done.json`` with a fingerprint of what determines it;
 a stage already done under the same fingerprint is skipped, so rerunning a finished baseline
 only re-reads its results. An interrupted RL stage continues from its last checkpoint with
-`--resume` (`train_online`), as SkillTree's Stage 2 does.
+`--resume`: the RL stages run `skilltree.rl.loop.train_online`, Stage 2's own loop.
 
 - ``spirl``: Gaussian skills + Gaussian prior (`pretrain_spirl`), then `SquashedGaussianSAC`
   over z with KL to the prior (delta 5, z = 2 tanh(u)).
@@ -33,8 +33,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -54,31 +53,17 @@ from skilltree.baselines.spirl import (
     save_policy,
     spirl_train_config,
 )
-from skilltree.baselines.vq_spirl import (
-    DiscreteLearner,
-    MLPSkillPrior,
-    VQSpirlConfig,
-    fit_mlp_prior,
-)
+from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, VQSpirlConfig, fit_mlp_prior
 from skilltree.errors import SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
-from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json, write_text
-from skilltree.rl.replay import Batch, ReplayBuffer
-from skilltree.rl.rollout import HierarchicalCollector, Selector, run_episodes, summarize
-from skilltree.rl.sac import (
-    SkillSAC,
-    TrainConfig,
-    check_resume_fingerprint,
-    resume_fingerprint,
-    selection_score,
-)
+from skilltree.io import load_tensors, read_json, save_tensors, write_json, write_text
+from skilltree.rl.loop import evaluate_modes, log_eval, train_online
+from skilltree.rl.replay import ReplayBuffer
+from skilltree.rl.rollout import Selector
+from skilltree.rl.sac import SkillSAC, SkillSACLearner, TrainConfig
 from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
 from skilltree.seeding import (
-    numpy_rng_state,
-    restore_numpy_rng,
-    restore_torch_rng,
     seed_everything,
-    torch_rng_state,
 )
 
 if TYPE_CHECKING:  # skilltree.config may import BaselineConfig from here: no import at run time
@@ -113,203 +98,6 @@ def baseline_config(cfg: Config) -> BaselineConfig:
 def baseline_run_name(cfg: Config, name: str) -> str:
     """The baseline's run directory name: the SkillTree run's name plus ``-<name>``."""
     return f"{cfg.run_dir_path.name}-{name}"
-
-
-# -- the online RL stage shared by spirl, vq-spirl and bc-sac ------------------------------------
-class OnlineLearner(Protocol):
-    """An agent + replay as `train_online` drives it (see `ContinuousLearner`, `DiscreteLearner`).
-
-    ``selector(mode, num_envs, rng)`` returns a collector selector and the codebook it indexes;
-    modes are ``warmup_mode``, ``train_mode`` and the values of ``eval_modes`` (whose keys are
-    metric-prefix suffixes, "" for the main ``eval/`` curve).
-    """
-
-    decode: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-    horizon: int
-    warmup_mode: str
-    train_mode: str
-    eval_modes: dict[str, str]
-
-    def selector(self, mode: str, num_envs: int, rng: np.random.Generator
-                 ) -> tuple[Selector, torch.Tensor]: ...
-
-    def store(self, batch: Batch, codebook: torch.Tensor) -> None: ...
-
-    def learn(self, batch_size: int) -> dict[str, float]: ...
-
-    def policy_state(self) -> dict[str, torch.Tensor]:
-        """A copy of everything the acting policy reads (for `keep_best`)."""
-        ...
-
-    def load_policy_state(self, state: dict[str, torch.Tensor]) -> None: ...
-
-    def save(self, directory: Path) -> None:
-        """Write networks, optimisers and replay into a checkpoint directory."""
-        ...
-
-    def load(self, directory: Path) -> None: ...
-
-
-EnvFactory = Callable[[int, int], Any]
-
-
-def evaluate_modes(learner: OnlineLearner, env: Any, episodes: int, seed: int
-                   ) -> dict[str, dict[str, float]]:
-    """`summarize` scalars of every evaluation mode, each on the same start states (`seed`)."""
-    names = getattr(env, "subtasks", None)
-    out = {}
-    for suffix, mode in learner.eval_modes.items():
-        select, codebook = learner.selector(mode, env.num_envs, np.random.default_rng(seed))
-        eps = run_episodes(env, learner.decode, codebook, select, episodes, learner.horizon,
-                           seed=seed)
-        out[suffix] = summarize(eps, names)
-    return out
-
-
-def _log_eval(logger: MetricsLogger, step: int, result: dict[str, dict[str, float]]) -> None:
-    for suffix, scalars in result.items():
-        logger.log(step, scalars, prefix="eval/" if suffix == "" else f"eval_{suffix}/")
-
-
-def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFactory,
-                 run_dir: RunDir, progress: bool = True, stage: str = "train",
-                 resume: bool = False) -> dict[str, Any]:
-    """Collect with the learner for `config.total_env_steps` env steps, updating as Stage 2 does.
-
-    Same cadence as `skilltree.rl.sac.train`: `warmup_transitions` collected in the learner's
-    warm-up mode before any update, then `updates_per_step` updates per transition (fractions
-    accumulate), batches of `batch_size`; evaluation every `eval_every` env steps (and at step 0
-    and at the end) on the same envs and start states as Stage 2's (seeds `seed + 1_000_003` and
-    `seed + 7_919`), logged as ``eval/acs_mean`` etc.
-
-    With ``config.keep_best`` (as in Stage 2) the learner ends holding the policy of the best
-    periodic evaluation after step 0 (score: the mean ACS over its evaluation modes; ties: the
-    later), so the caller saves that one; ``eval`` is its evaluation and ``eval_last`` the
-    final policy's. The step-0 evaluation is logged but not a candidate: it is the
-    initialisation, not a trained policy.
-
-    Every `checkpoint_every` env steps the whole state (learner networks, optimisers and replay,
-    collector with its envs, counters, the best policy so far, RNGs) is written atomically to
-    ``checkpoints/<stage>``; ``resume=True`` continues from it and ends exactly as an
-    uninterrupted run would.
-    """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    env = env_factory(config.num_envs, config.seed)
-    eval_env = env_factory(config.num_envs, config.seed + 1_000_003)
-    eval_seed = config.seed + 7_919
-    collector = HierarchicalCollector(env, learner.decode, learner.horizon, seed=config.seed + 1)
-    rng = np.random.default_rng(config.seed + 3)
-    ckpt_path = run_dir.checkpoints / stage
-    config_fp = resume_fingerprint(config)
-    st: dict[str, Any] = {"steps": 0, "transitions": 0, "updates": 0, "credit": 0.0,
-                          "sums": {}, "count": 0, "next_eval": config.eval_every,
-                          "next_log": config.log_every,
-                          "next_checkpoint": config.checkpoint_every, "recent": [],
-                          "final": None, "best_score": None, "best_step": None,
-                          "best_eval": None}
-    best_state: dict[str, torch.Tensor] | None = None
-    start = time.time()
-    columns = (TextColumn(stage), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("{task.fields[info]}"))
-    with MetricsLogger(run_dir, stage) as logger, Progress(*columns, disable=not progress) as bar:
-        if resume and (ckpt_path / "online.json").exists():
-            st, rng, best_state = _load_online(ckpt_path, learner, collector, config_fp)
-            logger.truncate_after(st["steps"])
-        else:
-            logger.truncate_after(-1)
-            collector.reset()
-            st["final"] = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
-            _log_eval(logger, 0, st["final"])
-        task = bar.add_task(stage, total=config.total_env_steps, completed=st["steps"], info="")
-        while st["steps"] < config.total_env_steps:
-            warm = st["transitions"] < config.warmup_transitions
-            mode = learner.warmup_mode if warm else learner.train_mode
-            select, codebook = learner.selector(mode, config.num_envs, rng)
-            batch, episodes = collector.step(select, codebook)
-            learner.store(batch, codebook)
-            st["steps"] += int(batch.n_steps.sum())
-            st["transitions"] += len(batch.skill)
-            steps = st["steps"]
-            for ep in episodes:
-                st["recent"] = (st["recent"] + [ep.num_completed])[-20:]
-                logger.log(steps, {"acs": ep.num_completed, "return": ep.episode_return,
-                                   "length": ep.length}, prefix="episode/")
-            if not warm:
-                st["credit"] += len(batch.skill) * config.updates_per_step
-                n_updates = int(st["credit"])
-                st["credit"] -= n_updates
-                for _ in range(n_updates):
-                    for key, value in learner.learn(config.batch_size).items():
-                        st["sums"][key] = st["sums"].get(key, 0.0) + value
-                st["count"] += n_updates
-                st["updates"] += n_updates
-            finished = steps >= config.total_env_steps
-            if steps >= st["next_log"] or finished:
-                if st["count"]:
-                    logger.log(steps, {k: v / st["count"] for k, v in st["sums"].items()})
-                logger.log(steps, {"charts/transitions": st["transitions"],
-                                   "charts/updates": st["updates"],
-                                   "charts/env_steps_per_s": steps / max(time.time() - start,
-                                                                         1e-9)})
-                st["sums"], st["count"] = {}, 0
-                st["next_log"] = (steps // config.log_every + 1) * config.log_every
-            if steps >= st["next_eval"] or finished:
-                st["final"] = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
-                _log_eval(logger, steps, st["final"])
-                score = selection_score(st["final"])
-                if st["best_score"] is None or score >= st["best_score"]:
-                    best_state = learner.policy_state()
-                    st.update(best_score=score, best_step=steps, best_eval=st["final"])
-                logger.log(steps, {"selection_score": score, "best_step": st["best_step"]},
-                           prefix="eval/")
-                st["next_eval"] = (steps // config.eval_every + 1) * config.eval_every
-            if steps >= st["next_checkpoint"] or finished:
-                st["next_checkpoint"] = ((steps // config.checkpoint_every + 1)
-                                         * config.checkpoint_every)
-                _save_online(ckpt_path, learner, collector, rng, st, best_state, config_fp)
-            recent = st["recent"]
-            info = f"acs(last {len(recent)}) {np.mean(recent):.2f}" if recent else ""
-            bar.update(task, completed=min(steps, config.total_env_steps), info=info)
-    final = st["final"]
-    chosen, chosen_step = final, st["steps"]
-    if config.keep_best and best_state is not None:
-        learner.load_policy_state(best_state)
-        chosen, chosen_step = st["best_eval"], st["best_step"]
-    return {"env_steps": st["steps"], "transitions": st["transitions"],
-            "updates": st["updates"], "eval": chosen, "eval_last": final,
-            "selected_step": chosen_step,
-            "selection": "best periodic evaluation" if config.keep_best else "last",
-            "wall_time_s": time.time() - start}
-
-
-def _save_online(path: Path, learner: OnlineLearner, collector: HierarchicalCollector,
-                 rng: np.random.Generator, st: dict[str, Any],
-                 best_state: dict[str, torch.Tensor] | None, config_fp: str) -> None:
-    with atomic_dir(path) as tmp:
-        learner.save(tmp)
-        arrays, collector_meta = collector.state()
-        save_tensors(tmp / "collector.safetensors", arrays)
-        tensors = {"torch_rng": torch_rng_state()}
-        tensors |= {f"best.{k}": v for k, v in (best_state or {}).items()}
-        save_tensors(tmp / "online.safetensors", tensors)
-        write_json(tmp / "online.json", {"config_fingerprint": config_fp, "state": st,
-                                          "rng": numpy_rng_state(rng),
-                                          "collector": collector_meta})
-
-
-def _load_online(path: Path, learner: OnlineLearner, collector: HierarchicalCollector,
-                 config_fp: str) -> tuple[dict[str, Any], np.random.Generator,
-                                          dict[str, torch.Tensor] | None]:
-    meta = read_json(path / "online.json")
-    check_resume_fingerprint(path, meta["config_fingerprint"], config_fp)
-    learner.load(path)
-    collector.load_state(load_tensors(path / "collector.safetensors", as_numpy=True),
-                         meta["collector"])
-    tensors = load_tensors(path / "online.safetensors")
-    restore_torch_rng(tensors["torch_rng"])
-    best = {k[5:]: v for k, v in tensors.items() if k.startswith("best.")}
-    return meta["state"], restore_numpy_rng(meta["rng"]), best or None
 
 
 # -- one baseline run ----------------------------------------------------------------------------
@@ -560,7 +348,8 @@ def _run_vq_spirl(run: _Run) -> dict[str, Any]:
         seed_everything(tcfg.seed)
         agent = SkillSAC(model, tcfg, prior=prior)
         replay = ReplayBuffer(tcfg.replay_capacity, model.config.obs_dim, seed=tcfg.seed + 2)
-        learner = DiscreteLearner(agent, model.decode, model.config.horizon, replay)
+        learner = SkillSACLearner(agent, model.decode, model.config.horizon, replay,
+                                  VQ_EVAL_MODES)
         reports["train"] = train_online(learner, tcfg, run.env, run.run_dir,
                                         progress=run.cfg.progress, resume=run.cfg.resume)
         agent.policy.save(policy_path)
@@ -665,7 +454,7 @@ def _run_cart(run: _Run) -> dict[str, Any]:
                                 tcfg.eval_episodes, tcfg.seed + 7_919)
         with MetricsLogger(run.run_dir, "train") as logger:
             logger.truncate_after(-1)
-            _log_eval(logger, teacher_steps + len(data.states), result)
+            log_eval(logger, teacher_steps + len(data.states), result)
         report["eval"] = result
         write_json(run.run_dir.file("cart.json"), report)
         reports["cart"] = report

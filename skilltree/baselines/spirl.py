@@ -28,7 +28,7 @@ Reads top to bottom:
    prior-initialised policy.
 4. Glue shared with the other continuous baselines: `ContinuousSelector` (lets the index-based
    `HierarchicalCollector` / `evaluate_policy` run a continuous policy), `ActionReplay` and
-   `ContinuousLearner` (the interface `skilltree.baselines.runner.train_online` drives).
+   `ContinuousLearner` (the interface `skilltree.rl.loop.train_online` drives).
 """
 
 from __future__ import annotations

@@ -35,9 +35,6 @@ from skilltree.io import load_tensors, read_json, save_tensors, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.pretrain import PretrainConfig, window_labels
 from skilltree.rl.critic import mlp
-from skilltree.rl.replay import Batch, ReplayBuffer
-from skilltree.rl.rollout import Selector, tree_selector
-from skilltree.rl.sac import SkillSAC, load_agent_state, save_agent_state
 from skilltree.runs import MetricsLogger, RunDir
 
 
@@ -159,48 +156,6 @@ def fit_mlp_prior(model: SkillModel, episodes: Sequence[Episode], config: VQSpir
     return prior.eval(), report
 
 
-class DiscreteLearner:
-    """What `train_online` needs, for a `SkillSAC` with an MLP policy acting through the decoder.
-
-    Warm-up samples skills from the prior (as SkillTree's Stage 2), training from the policy;
-    evaluation logs the sampled policy under ``eval/`` and its argmax under ``eval_greedy/``.
-    """
-
-    warmup_mode = "prior"
-    train_mode = "sample"
-    eval_modes = {"": "sample", "greedy": "argmax"}
-
-    def __init__(self, agent: SkillSAC, decode: Any, horizon: int, replay: ReplayBuffer):
-        self.agent, self.decode, self.horizon, self.replay = agent, decode, horizon, replay
-
-    def selector(self, mode: str, num_envs: int, rng: np.random.Generator
-                 ) -> tuple[Selector, torch.Tensor]:
-        net = self.agent.prior if mode == "prior" else self.agent.policy
-        routing = "argmax" if mode == "argmax" else "sample"
-        return tree_selector(net, self.agent.normalize_obs, routing, rng), \
-            self.agent.codebook.detach()
-
-    def store(self, batch: Batch, codebook: torch.Tensor) -> None:
-        self.replay.add(*batch)
-
-    def learn(self, batch_size: int) -> dict[str, float]:
-        return self.agent.update(self.replay.sample(batch_size))
-
-    def policy_state(self) -> dict[str, torch.Tensor]:
-        state = {f"policy.{k}": v.clone() for k, v in self.agent.policy.state_dict().items()}
-        return state | {"codebook": self.agent.codebook.detach().clone()}
-
-    @torch.no_grad()
-    def load_policy_state(self, state: dict[str, torch.Tensor]) -> None:
-        self.agent.policy.load_state_dict({k.removeprefix("policy."): v for k, v in state.items()
-                                           if k.startswith("policy.")})
-        self.agent.codebook.copy_(state["codebook"])
-
-    def save(self, directory: Path) -> None:
-        """Networks, optimisers and replay into a checkpoint directory (for `--resume`)."""
-        save_agent_state(directory, self.agent, self.agent.optimizers())
-        self.replay.save(directory)
-
-    def load(self, directory: Path) -> None:
-        load_agent_state(directory, self.agent, self.agent.optimizers())
-        self.replay = ReplayBuffer.load(directory)
+VQ_EVAL_MODES = {"": "sample", "greedy": "argmax"}
+"""VQ-SPiRL's evaluation modes for `skilltree.rl.sac.SkillSACLearner`: the MLP policy's samples
+(``eval/``) and its most likely skill (``eval_greedy/``)."""

@@ -1,7 +1,8 @@
 """Stage 2: discrete SAC with a skill prior, training a soft-decision-tree high-level policy.
 
 Reads top to bottom: `TrainConfig`, the agent (`SkillSAC`: networks, one gradient update),
-checkpoint helpers, evaluation, and `train`, the loop.
+its pickle-free state, `SkillSACLearner` (the agent in the shape of the online loop shared with
+the baselines, `skilltree.rl.loop.train_online`) and `train`.
 
 - Policy ``pi_h(k|s)``: a `SoftDecisionTree` over normalised states, initialised from the frozen
   skill prior. Prior and decoder stay frozen; the codebook is a trainable copy (fine-tuned by
@@ -29,7 +30,7 @@ Artifacts: ``checkpoints/train/`` (the resumable state, replaced atomically) and
 ``checkpoints/policy_tree.json`` (the trained tree, `SoftDecisionTree.to_json`) and
 ``checkpoints/policy_codebook.safetensors`` (the fine-tuned codebook, key ``codebook``); read both
 with `load_trained_policy`. With ``keep_best`` (default) these are the best periodic evaluation's
-policy (``_best`` files, updated as training goes) and the final one is kept as ``_last``.
+policy (also written as the ``_best`` files) and the final one is kept as ``_last``.
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,27 +47,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from skilltree.errors import ArtifactError, SkillTreeError
-from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json
+from skilltree.errors import SkillTreeError
+from skilltree.io import load_tensors, read_json, save_tensors, write_json
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.rl import losses
 from skilltree.rl.critic import TwinCritic, polyak_update
+from skilltree.rl.loop import EnvFactory, train_online
 from skilltree.rl.replay import Batch, ReplayBuffer
-from skilltree.rl.rollout import (
-    HierarchicalCollector,
-    VectorEnv,
-    run_episodes,
-    summarize,
-    tree_selector,
-)
-from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
-from skilltree.seeding import (
-    numpy_rng_state,
-    restore_numpy_rng,
-    restore_torch_rng,
-    seed_everything,
-    torch_rng_state,
-)
+from skilltree.rl.rollout import Selector, tree_selector
+from skilltree.runs import RunDir
+from skilltree.seeding import seed_everything
 
 
 @dataclass
@@ -161,10 +150,6 @@ class SkillModelLike(Protocol):
     def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor: ...
 
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor: ...
-
-
-EnvFactory = Callable[[int, int], VectorEnv]
-"""``env_factory(num_envs, seed) -> VectorEnv`` for the evaluation task."""
 
 
 @contextlib.contextmanager
@@ -399,23 +384,62 @@ def load_agent_state(directory: Path, module: nn.Module,
     return {k[6:]: v for k, v in tensors.items() if k.startswith("extra.")}
 
 
-# -- evaluation ---------------------------------------------------------------------------------
-def evaluate(agent: SkillSAC, skill_model: SkillModelLike, env: VectorEnv, episodes: int,
-             seed: int, horizon: int) -> dict[str, dict[str, float]]:
-    """ACS and per-subtask success of the current policy with soft and hard routing.
+# -- the learner train_online drives -----------------------------------------------------------
+class SkillSACLearner:
+    """A `SkillSAC` (tree or MLP policy) and its replay, in the shape `train_online` drives.
 
-    Both use the same start states (``seed``) and their own sampling Generator, so evaluating
-    never perturbs the training streams.
+    Warm-up samples skills from the prior, training from the policy. ``eval_modes`` maps
+    metric-prefix suffixes to routings of the policy (`tree_selector`): Stage 2 evaluates the
+    tree's sampled soft mixture (``eval_soft/``) and its most-probable leaf (``eval_hard/``);
+    VQ-SPiRL's MLP policy its samples (``eval/``) and argmax (``eval_greedy/``).
     """
-    names = getattr(env, "subtasks", None)
-    out = {}
-    for routing in ("sample", "hard"):
-        rng = np.random.default_rng(seed)
-        select = tree_selector(agent.policy, agent.normalize_obs, routing, rng=rng)
-        eps = run_episodes(env, skill_model.decode, agent.codebook.detach(), select, episodes,
-                           horizon, seed=seed)
-        out["soft" if routing == "sample" else "hard"] = summarize(eps, names)
-    return out
+
+    warmup_mode = "prior"
+    train_mode = "sample"
+
+    def __init__(self, agent: SkillSAC, decode: Callable[[torch.Tensor, torch.Tensor],
+                                                          torch.Tensor],
+                 horizon: int, replay: ReplayBuffer, eval_modes: dict[str, str]):
+        self.agent, self.decode, self.horizon, self.replay = agent, decode, horizon, replay
+        self.eval_modes = dict(eval_modes)
+
+    def selector(self, mode: str, num_envs: int, rng: np.random.Generator
+                 ) -> tuple[Selector, torch.Tensor]:
+        net, routing = (self.agent.prior, "sample") if mode == "prior" else (self.agent.policy,
+                                                                            mode)
+        return tree_selector(net, self.agent.normalize_obs, routing, rng), \
+            self.agent.codebook.detach()
+
+    def store(self, batch: Batch, codebook: torch.Tensor) -> None:
+        self.replay.add(*batch)
+
+    def learn(self, batch_size: int) -> dict[str, float]:
+        return self.agent.update(self.replay.sample(batch_size))
+
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        state = {f"policy.{k}": v.clone() for k, v in self.agent.policy.state_dict().items()}
+        return state | {"codebook": self.agent.codebook.detach().clone()}
+
+    @torch.no_grad()
+    def load_policy_state(self, state: dict[str, torch.Tensor]) -> None:
+        self.agent.policy.load_state_dict({k.removeprefix("policy."): v for k, v in state.items()
+                                           if k.startswith("policy.")})
+        self.agent.codebook.copy_(state["codebook"])
+
+    def save(self, directory: Path) -> None:
+        save_agent_state(directory, self.agent, self.agent.optimizers())
+        self.replay.save(directory)
+
+    def load(self, directory: Path) -> None:
+        load_agent_state(directory, self.agent, self.agent.optimizers())
+        self.replay = ReplayBuffer.load(directory)
+
+    def progress_info(self) -> str:
+        return f"alpha {float(self.agent.alpha):.3g}"
+
+
+TREE_EVAL_MODES = {"soft": "sample", "hard": "hard"}
+"""Stage 2's evaluation modes: the soft mixture, sampled, and the most-probable-leaf route."""
 
 
 # -- artifacts ----------------------------------------------------------------------------------
@@ -431,12 +455,6 @@ def _write_policy(agent: SkillSAC, paths: tuple[Path, Path]) -> None:
     save_tensors(paths[1], {"codebook": agent.codebook.detach()})
 
 
-def selection_score(result: dict[str, dict[str, float]]) -> float:
-    """What `keep_best` maximises: the mean ACS over one evaluation's modes (here soft and hard
-    routing; the baselines' `train_online` uses it over theirs)."""
-    return float(np.mean([scalars["acs_mean"] for scalars in result.values()]))
-
-
 def load_trained_policy(run_dir: RunDir) -> tuple[SoftDecisionTree, torch.Tensor]:
     """The trained tree and fine-tuned codebook (K, Dz) written at the end of `train`."""
     tree_path, codebook_path = policy_paths(run_dir)
@@ -444,75 +462,19 @@ def load_trained_policy(run_dir: RunDir) -> tuple[SoftDecisionTree, torch.Tensor
     return tree, load_tensors(codebook_path)["codebook"]
 
 
-# -- training loop ------------------------------------------------------------------------------
-def _save_checkpoint(path: Path, agent: SkillSAC, replay: ReplayBuffer,
-                     collector: HierarchicalCollector, action_rng: np.random.Generator,
-                     counters: dict[str, Any], config_fp: str) -> None:
-    with atomic_dir(path) as tmp:
-        save_agent_state(tmp, agent, agent.optimizers(), {"torch_rng": torch_rng_state()})
-        replay.save(tmp)
-        arrays, collector_meta = collector.state()
-        save_tensors(tmp / "collector.safetensors", arrays)
-        write_json(tmp / "state.json", {
-            "config_fingerprint": config_fp, "counters": counters,
-            "action_rng": numpy_rng_state(action_rng), "collector": collector_meta,
-        })
-
-
-def _load_checkpoint(path: Path, agent: SkillSAC, collector: HierarchicalCollector,
-                     config_fp: str) -> tuple[ReplayBuffer, np.random.Generator, dict[str, Any]]:
-    meta = read_json(path / "state.json")
-    check_resume_fingerprint(path, meta["config_fingerprint"], config_fp)
-    restore_torch_rng(load_agent_state(path, agent, agent.optimizers())["torch_rng"])
-    collector.load_state(load_tensors(path / "collector.safetensors", as_numpy=True),
-                         meta["collector"])
-    return ReplayBuffer.load(path), restore_numpy_rng(meta["action_rng"]), meta["counters"]
-
-
-def check_resume_fingerprint(path: Path, found: str, expected: str) -> None:
-    """Refuse to resume a checkpoint written under another train configuration."""
-    if found != expected:
-        raise ArtifactError(f"{path}: checkpoint was written under another train configuration "
-                            f"(fingerprint {found} != {expected}); start without --resume or "
-                            f"use another run directory")
-
-
-def resume_fingerprint(config: TrainConfig) -> str:
-    """Fingerprint of what a resumed run must share; the budget may be extended on resume."""
-    d = result_fields(config)
-    d.pop("total_env_steps")
-    return fingerprint(d)
-
-
+# -- training -----------------------------------------------------------------------------------
 def train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFactory,
           run_dir: RunDir | str | Path, resume: bool = False, progress: bool = True
           ) -> dict[str, Any]:
-    """Train the tree policy; return counters, the final evaluation and the artifact paths.
+    """Train the tree policy; return counters, the selected and final evaluations and the
+    artifact paths.
 
     ``env_factory(num_envs, seed)`` builds the batched task env (called twice: training and
-    evaluation envs). ``resume=True`` continues from ``checkpoints/train`` if present.
+    evaluation envs). ``resume=True`` continues from ``checkpoints/train`` if present. The loop
+    is `skilltree.rl.loop.train_online`, the one the RL baselines use.
     """
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(config.num_threads)
-    try:
-        return _train(config, skill_model, env_factory, run_dir, resume, progress)
-    finally:
-        torch.set_num_threads(prev_threads)
-
-
-def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFactory,
-          run_dir: RunDir | str | Path, resume: bool = False, progress: bool = True
-          ) -> dict[str, Any]:
-    """Train the tree policy; return counters, the final evaluation and the artifact paths.
-
-    ``env_factory(num_envs, seed)`` builds the batched task env (called twice: training and
-    evaluation envs). ``resume=True`` continues from ``checkpoints/train`` if present.
-    """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     run_dir = run_dir if isinstance(run_dir, RunDir) else RunDir(run_dir)
     run_dir.create()
-    ckpt_path = run_dir.checkpoints / "train"
     model_horizon = getattr(skill_model, "horizon", None)
     if model_horizon is None:  # `SkillModel` keeps it in its config
         model_horizon = getattr(getattr(skill_model, "config", None), "horizon", None)
@@ -522,119 +484,24 @@ def _train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFac
     if isinstance(skill_model, nn.Module):
         skill_model.eval()  # the decoder runs in inference mode (BatchNorm running stats)
 
-    seed_everything(config.seed)
-    agent = SkillSAC(skill_model, config)
-    env = env_factory(config.num_envs, config.seed)
-    eval_env = env_factory(config.num_envs, config.seed + 1_000_003)
-    collector = HierarchicalCollector(env, skill_model.decode, config.skill_horizon,
-                                      seed=config.seed + 1)
-    replay = ReplayBuffer(config.replay_capacity, agent.prior.in_features, seed=config.seed + 2)
-    action_rng = np.random.default_rng(config.seed + 3)
-    counters: dict[str, Any] = {"env_steps": 0, "transitions": 0, "updates": 0,
-                                "update_credit": 0.0, "next_eval": config.eval_every,
-                                "next_checkpoint": config.checkpoint_every,
-                                "next_log": config.log_every, "metric_sums": {},
-                                "metric_count": 0, "best_score": None, "best_step": None,
-                                "best_eval": None}
-    config_fp = resume_fingerprint(config)
-    logger = MetricsLogger(run_dir, "train")
-    if resume and (ckpt_path / "state.json").exists():
-        replay, action_rng, counters = _load_checkpoint(ckpt_path, agent, collector, config_fp)
-        logger.truncate_after(counters["env_steps"])
-    else:
-        logger.truncate_after(-1)  # a fresh run replaces this stage's old rows
-        collector.reset()
-
-    def select_prior(obs: np.ndarray) -> np.ndarray:
-        return tree_selector(agent.prior, agent.normalize_obs, "sample", action_rng)(obs)
-
-    def select_policy(obs: np.ndarray) -> np.ndarray:
-        return tree_selector(agent.policy, agent.normalize_obs, "sample", action_rng)(obs)
-
-    eval_seed = config.seed + 7_919
-    recent_acs: list[int] = []
-    final: dict[str, dict[str, float]] | None = None
-    start = time.time()
-    columns = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("{task.fields[info]}"))
-    with logger, Progress(*columns, disable=not progress, transient=False) as bar:
-        task = bar.add_task("train", total=config.total_env_steps,
-                            completed=counters["env_steps"], info="")
-        while counters["env_steps"] < config.total_env_steps:
-            warm = counters["transitions"] < config.warmup_transitions
-            batch, episodes = collector.step(select_prior if warm else select_policy,
-                                             agent.codebook.detach())
-            replay.add(*batch)
-            counters["env_steps"] += int(batch.n_steps.sum())
-            counters["transitions"] += len(batch.skill)
-            step = counters["env_steps"]
-            for ep in episodes:
-                recent_acs = (recent_acs + [ep.num_completed])[-20:]
-                logger.log(step, {"acs": ep.num_completed, "return": ep.episode_return,
-                                  "length": ep.length}, prefix="episode/")
-
-            if not warm:  # transitions collected by the policy each earn updates_per_step
-                counters["update_credit"] += len(batch.skill) * config.updates_per_step
-                n_updates = int(counters["update_credit"])
-                counters["update_credit"] -= n_updates
-                sums = counters["metric_sums"]  # in the checkpoint, so logs resume exactly
-                for _ in range(n_updates):
-                    for key, value in agent.update(replay.sample(config.batch_size)).items():
-                        sums[key] = sums.get(key, 0.0) + value
-                counters["metric_count"] += n_updates
-                counters["updates"] += n_updates
-
-            finished = step >= config.total_env_steps
-            if step >= counters["next_log"] or finished:
-                if counters["metric_count"]:
-                    count = counters["metric_count"]
-                    logger.log(step, {k: v / count for k, v in counters["metric_sums"].items()})
-                logger.log(step, {"charts/transitions": counters["transitions"],
-                                  "charts/updates": counters["updates"],
-                                  "charts/env_steps_per_s": step / max(time.time() - start, 1e-9)})
-                counters["metric_sums"], counters["metric_count"] = {}, 0
-                counters["next_log"] = (step // config.log_every + 1) * config.log_every
-            if step >= counters["next_eval"] or finished:
-                result = evaluate(agent, skill_model, eval_env, config.eval_episodes, eval_seed,
-                                  config.skill_horizon)
-                for routing, scalars in result.items():
-                    logger.log(step, scalars, prefix=f"eval_{routing}/")
-                score = selection_score(result)
-                if counters["best_score"] is None or score >= counters["best_score"]:
-                    # Written before the checkpoint that records it: a resume redoes this
-                    # evaluation (same parameters, same start states) and rewrites it the same.
-                    _write_policy(agent, policy_paths(run_dir, "best"))
-                    counters.update(best_score=score, best_step=step, best_eval=result)
-                logger.log(step, {"selection_score": score,
-                                  "best_step": counters["best_step"]}, prefix="eval/")
-                final = result if finished else None
-                counters["next_eval"] = (step // config.eval_every + 1) * config.eval_every
-            if step >= counters["next_checkpoint"] or finished:
-                counters["next_checkpoint"] = ((step // config.checkpoint_every + 1)
-                                               * config.checkpoint_every)
-                _save_checkpoint(ckpt_path, agent, replay, collector, action_rng, counters,
-                                 config_fp)
-            info = f"alpha {float(agent.alpha):.3g}"
-            if recent_acs:
-                info += f"  acs(last {len(recent_acs)}) {np.mean(recent_acs):.2f}"
-            bar.update(task, completed=min(step, config.total_env_steps), info=info)
-
-    if final is None:  # resumed an already finished run: nothing was evaluated above
-        final = evaluate(agent, skill_model, eval_env, config.eval_episodes, eval_seed,
-                         config.skill_horizon)
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(config.num_threads)
+    try:
+        seed_everything(config.seed)
+        agent = SkillSAC(skill_model, config)
+        replay = ReplayBuffer(config.replay_capacity, agent.prior.in_features,
+                              seed=config.seed + 2)
+        learner = SkillSACLearner(agent, skill_model.decode, config.skill_horizon, replay,
+                                  TREE_EVAL_MODES)
+        out = train_online(learner, config, env_factory, run_dir, progress=progress,
+                           resume=resume,
+                           on_last=lambda _: _write_policy(agent, policy_paths(run_dir, "last")))
+    finally:
+        torch.set_num_threads(prev_threads)
+    # train_online left the selected policy in the agent (the best one under keep_best).
+    _write_policy(agent, policy_paths(run_dir))
+    if config.keep_best:
+        _write_policy(agent, policy_paths(run_dir, "best"))
     tree_path, codebook_path = policy_paths(run_dir)
-    _write_policy(agent, policy_paths(run_dir, "last"))
-    chosen, chosen_step = final, counters["env_steps"]
-    if config.keep_best and counters["best_step"] is not None:
-        best_tree, best_codebook = policy_paths(run_dir, "best")
-        write_json(tree_path, read_json(best_tree))
-        save_tensors(codebook_path, load_tensors(best_codebook))
-        chosen, chosen_step = counters["best_eval"], counters["best_step"]
-    else:
-        _write_policy(agent, (tree_path, codebook_path))
-    return {"env_steps": counters["env_steps"], "transitions": counters["transitions"],
-            "updates": counters["updates"], "alpha": float(agent.alpha), "eval": chosen,
-            "eval_last": final, "selected_step": chosen_step,
-            "selection": "best periodic evaluation" if config.keep_best else "last",
-            "policy_tree": str(tree_path), "policy_codebook": str(codebook_path),
-            "wall_time_s": time.time() - start}
+    return {**out, "alpha": float(agent.alpha), "policy_tree": str(tree_path),
+            "policy_codebook": str(codebook_path)}

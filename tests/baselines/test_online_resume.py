@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from skilltree.baselines.bc_sac import identity_decode
-from skilltree.baselines.runner import train_online
 from skilltree.baselines.spirl import (
     ActionReplay,
     ContinuousLearner,
@@ -16,23 +15,25 @@ from skilltree.baselines.spirl import (
     ObsNormalizer,
     SquashedGaussianSAC,
 )
-from skilltree.baselines.vq_spirl import DiscreteLearner, MLPSkillPrior
+from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior
 from skilltree.envs.minikitchen import BatchedMiniKitchen
 from skilltree.errors import ArtifactError
 from skilltree.models.skill_model import SkillModel, SkillModelConfig
+from skilltree.rl.loop import train_online
 from skilltree.rl.replay import ReplayBuffer
-from skilltree.rl.sac import SkillSAC, TrainConfig
+from skilltree.rl.sac import SkillSAC, SkillSACLearner, TrainConfig
 from skilltree.runs import RunDir, read_metrics
 from skilltree.seeding import seed_everything
 
 
-def _discrete(cfg: TrainConfig) -> DiscreteLearner:
+def _discrete(cfg: TrainConfig) -> SkillSACLearner:
     seed_everything(cfg.seed)
     model = SkillModel(SkillModelConfig(obs_dim=13, act_dim=3, num_skills=4, prior_depth=2,
                                         decoder_layers=1, decoder_hidden=16)).eval()
     prior = MLPSkillPrior(13, 4, hidden=16, layers=1)
     agent = SkillSAC(model, cfg, prior=prior)
-    return DiscreteLearner(agent, model.decode, 10, ReplayBuffer(10_000, 13, seed=cfg.seed + 2))
+    return SkillSACLearner(agent, model.decode, 10, ReplayBuffer(10_000, 13, seed=cfg.seed + 2),
+                           VQ_EVAL_MODES)
 
 
 def _continuous(cfg: TrainConfig) -> ContinuousLearner:

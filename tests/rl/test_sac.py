@@ -213,17 +213,18 @@ def test_tree_policy_solves_the_two_skill_env(tmp_path, fake_skill_model, two_sk
 
 def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, two_skill_env,
                                                      monkeypatch) -> None:
-    import skilltree.rl.sac as sac
+    from skilltree.rl import loop
 
-    scores = iter([1.0, 3.0, 2.0])  # soft = hard ACS at the evaluations of steps 200, 400, 600
+    # soft = hard ACS at the evaluations of steps 0 (not a candidate), 200, 400 and 600
+    scores = iter([9.0, 1.0, 3.0, 2.0])
     trees = []
 
-    def scripted_evaluate(agent, *args, **kwargs):
-        trees.append(agent.policy.to_json())
+    def scripted_evaluate(learner, *args, **kwargs):
+        trees.append(learner.agent.policy.to_json())
         acs = next(scores)
         return {"soft": {"acs_mean": acs}, "hard": {"acs_mean": acs}}
 
-    monkeypatch.setattr(sac, "evaluate", scripted_evaluate)
+    monkeypatch.setattr(loop, "evaluate_modes", scripted_evaluate)
     model = fake_skill_model(obs_dim=3, num_skills=2, code_dim=2, depth=2, horizon=1, seed=1)
     cfg = _toy_config(total_env_steps=600, eval_every=200)
     out = train(cfg, model, lambda n, s: two_skill_env(n, seed=s), tmp_path / "best",
@@ -231,11 +232,11 @@ def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, 
     ckpt = tmp_path / "best" / "checkpoints"
     assert out["selected_step"] == 400 and out["eval"]["soft"]["acs_mean"] == 3.0
     assert out["eval_last"]["soft"]["acs_mean"] == 2.0
-    assert read_json(ckpt / "policy_tree.json") == trees[1] == read_json(ckpt /
+    assert read_json(ckpt / "policy_tree.json") == trees[2] == read_json(ckpt /
                                                                          "policy_tree_best.json")
-    assert read_json(ckpt / "policy_tree_last.json") == trees[2] != trees[1]
+    assert read_json(ckpt / "policy_tree_last.json") == trees[3] != trees[2]
 
-    scores = iter([1.0, 3.0, 2.0])
+    scores = iter([9.0, 1.0, 3.0, 2.0])
     out = train(dataclasses.replace(cfg, keep_best=False), model,
                 lambda n, s: two_skill_env(n, seed=s), tmp_path / "last", progress=False)
     assert out["selected_step"] == 600
@@ -273,8 +274,8 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_
 
     with pytest.raises(kill_after.Killed):
         train(cfg, model(), killing_factory, tmp_path / "b", progress=False)
-    ckpt = read_json(tmp_path / "b" / "checkpoints" / "train" / "state.json")
-    assert 0 < ckpt["counters"]["env_steps"] < cfg.total_env_steps
+    ckpt = read_json(tmp_path / "b" / "checkpoints" / "train" / "online.json")
+    assert 0 < ckpt["state"]["steps"] < cfg.total_env_steps
     b = train(cfg, model(), factory, tmp_path / "b", resume=True, progress=False)
 
     for key in ("env_steps", "transitions", "updates", "alpha", "eval"):
