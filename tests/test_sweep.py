@@ -318,22 +318,26 @@ def test_sweep_writes_table_curves_and_figure(tmp_path):
 
 
 # -- Ray ----------------------------------------------------------------------------------------
-def test_ray_backend_runs_two_cells(tmp_path, monkeypatch):
+def test_ray_backend_runs_cells_in_dependency_order(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")  # no network here; skip its reporting
     # Ray workers import functions by module name; this test module is not importable there.
     ray.cloudpickle.register_pickle_by_value(sys.modules[FakeMethod.__module__])
-    try:
-        sweep = sweep_config(tmp_path, methods=("fake-a",), backend="ray", workers=2)
-        report = run_sweep(sweep, fake_methods())
+    methods = fake_methods() | {
+        "early": MethodSpec(run=ReusingMethod(delay=1.0), suffix=""),
+        "late": MethodSpec(run=ReusingMethod(reads=""), suffix="-late", needs=("early",))}
+    try:  # "late" cells fail unless Ray starts them after "early" of their seed has finished
+        sweep = sweep_config(tmp_path, methods=("fake-a", "late", "early"), backend="ray",
+                             workers=2)
+        report = run_sweep(sweep, methods)
     finally:
         ray.cloudpickle.unregister_pickle_by_value(sys.modules[FakeMethod.__module__])
-    assert report["counts"] == {"done": 2, "skipped": 0, "failed": 0, "not run": 0}
+    assert report["counts"] == {"done": 6, "skipped": 0, "failed": 0, "not run": 0}
     root = tmp_path / "runs" / "s" / "minikitchen-mkbl" / "fake-a"
     assert calls(root) == {"seed0": 1, "seed1": 1}
     pids = {pid for p in root.rglob("calls.txt") for pid, _ in attempts(p.parent)}
     assert os.getpid() not in pids
-    (row,) = report["table"]
+    (row,) = [r for r in report["table"] if r["method"] == "fake-a"]
     assert row["acs_mean"] == pytest.approx(1.5) and row["seeds"] == [0, 1]
     assert not ray.is_initialized()  # the sweep shut down the instance it started
 
