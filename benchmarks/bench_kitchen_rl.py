@@ -67,8 +67,9 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = train(tcfg, model, factory, tmp, progress=False)
-        # `train` evaluates once at the end; its `charts/env_steps_per_s`, logged at the last
-        # step before that evaluation, is the training rate (collection + updates) alone.
+        # `train` evaluates at step 0 and at the end; its `charts/env_steps_per_s`, timed from
+        # after the first and logged at the last step before the second, is the training rate
+        # (collection + updates) alone.
         rows = [r for r in read_metrics(RunDir(tmp).file("metrics.csv"))
                 if r["name"] == "charts/env_steps_per_s"]
     rl_sps = float(rows[-1]["value"])

@@ -144,7 +144,7 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
                           "best_eval": None}
     best_state: dict[str, torch.Tensor] | None = None
     info_of = getattr(learner, "progress_info", None)
-    start = time.time()
+    began = time.time()
     columns = (TextColumn(stage), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.fields[info]}"))
     with MetricsLogger(run_dir, stage) as logger, Progress(*columns, disable=not progress) as bar:
@@ -156,6 +156,7 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
             collector.reset()
             st["final"] = evaluate_modes(learner, eval_env, config.eval_episodes, eval_seed)
             log_eval(logger, 0, st["final"])
+        start, start_steps = time.time(), st["steps"]  # charts/env_steps_per_s: this loop's rate
         task = bar.add_task(stage, total=config.total_env_steps, completed=st["steps"], info="")
         while st["steps"] < config.total_env_steps:
             warm = st["transitions"] < config.warmup_transitions
@@ -185,8 +186,8 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
                     logger.log(steps, {k: v / st["count"] for k, v in st["sums"].items()})
                 logger.log(steps, {"charts/transitions": st["transitions"],
                                    "charts/updates": st["updates"],
-                                   "charts/env_steps_per_s": steps / max(time.time() - start,
-                                                                         1e-9)})
+                                   "charts/env_steps_per_s": (steps - start_steps)
+                                   / max(time.time() - start, 1e-9)})
                 st["sums"], st["count"] = {}, 0
                 st["next_log"] = (steps // config.log_every + 1) * config.log_every
             if steps >= st["next_eval"] or finished:
@@ -219,7 +220,7 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
             "updates": st["updates"], "eval": chosen, "eval_last": final,
             "selected_step": chosen_step,
             "selection": "best periodic evaluation" if config.keep_best else "last",
-            "wall_time_s": time.time() - start}
+            "wall_time_s": time.time() - began}
 
 
 def _save_online(path: Path, learner: OnlineLearner, collector: HierarchicalCollector,
