@@ -60,6 +60,7 @@ def main() -> None:
     model.set_normalization(np.zeros((2, env.obs_dim), np.float32) + np.array([[0.0], [1.0]]))
     tcfg = replace(cfg.train, total_env_steps=args.env_steps, num_envs=args.num_envs,
                    warmup_transitions=64, eval_every=10**12, checkpoint_every=10**12,
+                   eval_episodes=args.num_envs,
                    num_threads=args.threads)
 
     def factory(n: int, seed: int) -> BatchedKitchenEnv:
