@@ -617,6 +617,9 @@ class ContinuousLearner:
     def load_policy_state(self, state: dict[str, torch.Tensor]) -> None:
         self.agent.policy.load_state_dict(state)
 
+    def progress_info(self) -> str:
+        return f"alpha {float(self.agent.alpha):.3g}"
+
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         a = self.agent
         return {"policy": a.policy_opt, "critic": a.critic_opt, "alpha": a.alpha_opt}

@@ -11,12 +11,13 @@ the baselines, `skilltree.rl.loop.train_online`) and `train`.
   the target divergence ``delta`` with KL(pi || prior).
 - Critic (`skilltree.rl.critic`): twin factorised critics Q(s, z) = <phi(s), psi(z)> + b(s),
   stacked so each layer of both runs as one batched matmul. One full update (critics, policy +
-  codebook, alpha, targets; batch 256, D = 13, K = 16, Dz = 10, depth-6 tree, torch 1 thread)
-  costs 18.7 ms with 2 x 256 trunks and ~43 ms with the authors' 5 x 256 (the other core busy;
-  `benchmarks/bench_sac_update.py`). An early measurement under a load average of ~3 put the
-  alternatives at: K-headed Q(s) -> R^K ~8% cheaper than factorised (but no gradient to the
-  codebook), MLP(cat(s, z)) over all K skills ~16x dearer. Lower ``updates_per_step`` or the
-  critic size to trade sample efficiency for wall time.
+  codebook, alpha, targets; batch 256, D = 13, K = 16, Dz = 10, depth-6 tree, layer norm) costs
+  21.1 ms with 2 x 256 trunks and 47.5 ms with the authors' 5 x 256 on one torch thread, 14.9 ms
+  (2 x 256) on two (idle 2-core dev box, `benchmarks/bench_sac_update.py`). An early
+  measurement under a load average of ~3 put the alternatives at: K-headed Q(s) -> R^K ~8%
+  cheaper than factorised (but no gradient to the codebook), MLP(cat(s, z)) over all K skills
+  ~16x dearer. Lower ``updates_per_step`` or the critic size to trade sample efficiency for
+  wall time.
 - One update builds all three losses from the same parameters and steps them together with one
   backward pass and one Adam over named parameter groups (as the original SAC does); the policy
   reuses the critic step's trunk outputs and the frozen prior's log-probabilities are computed
