@@ -315,12 +315,15 @@ def with_threads(cfg: Config, threads: int) -> Config:
                    baselines=replace(cfg.baselines, num_threads=threads))
 
 
-def next_ready(queue: list[Cell], waiting: set[tuple[str, str, int]]) -> Cell | None:
-    """Pop the first queued cell none of whose `needs` is still waiting (queued or running)."""
+def next_ready(queue: list[Cell], in_flight: Sequence[Cell]) -> Cell | None:
+    """Pop the first queued cell none of whose `needs` is still queued or in flight; None if
+    all wait for cells in flight. With nothing in flight (only a cycle of `needs` can leave
+    every queued cell waiting) the first queued cell runs, so a sweep always progresses."""
+    waiting = {c.key for c in queue} | {c.key for c in in_flight}
     for i, cell in enumerate(queue):
         if not any((cell.env, need, cell.seed) in waiting for need in cell.needs):
             return queue.pop(i)
-    return None
+    return queue.pop(0) if queue and not in_flight else None
 
 
 def is_cell_done(cell: Cell) -> bool:
@@ -409,12 +412,8 @@ def run_local(cells: Sequence[Cell], workers: int, on_done: OnDone,
             running: dict[Any, Cell] = {}
             broken = False
             while (queue or running) and not broken:
-                while queue and len(running) < workers:
-                    waiting = {c.key for c in queue} | {c.key for c in running.values()}
-                    cell = next_ready(queue, waiting)
-                    if cell is None and running:
-                        break  # the rest wait for cells now running
-                    cell = cell or queue.pop(0)  # a cycle of `needs`: run in order
+                while len(running) < workers and (cell := next_ready(
+                        queue, list(running.values()))) is not None:
                     running[pool.submit(execute_cell, cell)] = cell
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in finished:
@@ -451,12 +450,8 @@ def run_ray(cells: Sequence[Cell], on_done: OnDone, address: str | None = None,
         task = ray.remote(num_cpus=cpus_per_cell, max_retries=0)(execute_cell)
         queue, pending = list(cells), {}
         while queue or pending:
-            waiting = {c.key for c in queue} | {c.key for c in pending.values()}
-            while (cell := next_ready(queue, waiting)) is not None:
+            while (cell := next_ready(queue, list(pending.values()))) is not None:
                 pending[task.remote(cell)] = cell  # Ray queues tasks beyond its CPUs itself
-            if not pending:  # a cycle of `needs`: run in order
-                cell = queue.pop(0)
-                pending[task.remote(cell)] = cell
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 cell = pending.pop(ref)

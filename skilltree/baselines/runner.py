@@ -62,9 +62,7 @@ from skilltree.rl.replay import ReplayBuffer
 from skilltree.rl.rollout import Selector
 from skilltree.rl.sac import SkillSAC, SkillSACLearner, TrainConfig
 from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
-from skilltree.seeding import (
-    seed_everything,
-)
+from skilltree.seeding import seed_everything
 
 if TYPE_CHECKING:  # skilltree.config may import BaselineConfig from here: no import at run time
     from skilltree.config import Config
