@@ -48,8 +48,9 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
     # the critic's layer norm (`skilltree.rl.critic`); the split rates were kept, not re-tested.
     # 16 envs and 0.75 updates per high-level transition bring the default Stage 2 under five
     # minutes on 2 cores (8 envs and 1.0: 309 s idle with 2 threads): 16 envs halve the
-    # per-step overhead of collection and evaluation, and the updates (~85% of the time) drop
-    # by a quarter. Measured on MKBL, 3 seeds x 100 episodes: see the README.
+    # per-step overhead of collection and evaluation (cProfile of 40k env steps: 16.3 -> 8.5 s and
+    # 7.5 -> 3.9 s), and the updates (~78% of the loop there) drop by a quarter. Measured on
+    # MKBL, 3 seeds x 100 episodes: see the README.
     "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
               "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
               "checkpoint_every": 25_000, "num_envs": 16, "updates_per_step": 0.75},
