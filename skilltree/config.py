@@ -61,7 +61,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     """Stage 2: train the soft-decision-tree policy by discrete SAC with the skill prior."""
     distill: DistillConfig = field(default_factory=DistillConfig)
-    """Stage 3: distil the policy into a CART (D and DC+D)."""
+    """Stage 3: distil the policy into a CART (D, DC+D and DC+D+DAgger)."""
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     """Evaluate every policy like the paper's Table 1."""
     explain: ExplainConfig = field(default_factory=ExplainConfig)

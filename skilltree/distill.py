@@ -12,6 +12,12 @@ Three choices differ from the authors' public code on purpose (see the method no
 - features that are constant in the data (Kitchen's 30 goal dimensions) are reported and left
   out of the fit, so the tree can never test them.
 
+Beyond the paper, `distill_with_dagger` refits the CART on the states that the CART itself
+visits, labelled by the policy (DAgger, Ross et al. 2011; the policy-extraction step of VIPER,
+Bastani et al. 2018). A tree fitted only to the policy's own roll-outs makes a few mistakes per
+episode, and each mistake leads it into states the policy never visited, where it has seen no
+data; labelling those states with the policy's choice is what closes that gap.
+
 Trees are saved as JSON of the fitted arrays and reloaded into a real `DecisionTreeClassifier`
 by setting the Cython `Tree` state from those arrays, so no artifact is ever unpickled.
 """
@@ -20,7 +26,7 @@ from __future__ import annotations
 
 import inspect
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -57,6 +63,12 @@ class DistillConfig:
     the fit, so the number says how well the tree imitates the policy on unseen episodes."""
     min_samples_leaf: int = 1
     """Smallest number of training states in a leaf (sklearn's `min_samples_leaf`)."""
+    dagger_rounds: int = 4
+    """Rounds of DAgger for the "DC+D+DAgger" tree: roll out the current CART, label the states
+    it visits with the policy, add them to the training set, refit. 0 fits only the paper's D
+    and DC+D trees."""
+    dagger_episodes: int = 200
+    """CART roll-outs per DAgger round."""
     seed: int = 0
     """Seeds the held-out split and the CART's tie-breaking (`random_state`)."""
 
@@ -74,6 +86,10 @@ class DistillConfig:
             problems.append(f"heldout_fraction must be in [0, 1), got {self.heldout_fraction}")
         if self.min_samples_leaf < 1:
             problems.append(f"min_samples_leaf must be >= 1, got {self.min_samples_leaf}")
+        if self.dagger_rounds < 0:
+            problems.append(f"dagger_rounds must be >= 0, got {self.dagger_rounds}")
+        if self.dagger_episodes < 1:
+            problems.append(f"dagger_episodes must be >= 1, got {self.dagger_episodes}")
         if problems:
             raise SkillTreeError("DistillConfig: " + "; ".join(problems))
 
@@ -180,6 +196,25 @@ class HighLevelDataset:
             trajectory_ids=np.concatenate(ids),
             completed=np.asarray(completed, dtype=np.int64),
             policy_probs=None if policy_probs is None else np.concatenate(policy_probs),
+        )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[HighLevelDataset]) -> HighLevelDataset:
+        """One dataset of all `parts`' trajectories, in order (part j's ids shifted past part
+        j-1's). Probabilities are kept only when every part has them."""
+        if not parts:
+            raise DatasetError("HighLevelDataset.concatenate: no datasets")
+        offsets = np.cumsum([0] + [p.n_trajectories for p in parts[:-1]])
+        probs = None
+        if all(p.policy_probs is not None for p in parts):
+            probs = np.concatenate([p.policy_probs for p in parts])
+        return cls(
+            states=np.concatenate([p.states for p in parts]),
+            labels=np.concatenate([p.labels for p in parts]),
+            trajectory_ids=np.concatenate([p.trajectory_ids + o for p, o in zip(parts, offsets,
+                                                                                strict=True)]),
+            completed=np.concatenate([p.completed for p in parts]),
+            policy_probs=probs,
         )
 
     @property
@@ -467,8 +502,14 @@ def fit_distilled_tree(
     feature_names: Sequence[str],
     skill_names: Sequence[str],
     config: DistillConfig,
+    extra: HighLevelDataset | None = None,
 ) -> tuple[DistilledTree, dict[str, Any]]:
     """Clean, split by trajectory, drop constant features, fit the CART and measure fidelity.
+
+    `extra` (the states DAgger's CART roll-outs visited, labelled by the policy) joins the
+    training set as it is: it is neither cleaned (its labels are the policy's, not the CART's
+    executed choices) nor held out, so `fidelity` stays measured on the policy's own held-out
+    trajectories whatever `extra` holds.
 
     Returns the tree and a report: `fidelity` is the tree's agreement with the policy's most
     likely skill on the held-out trajectories' states (None when nothing is held out),
@@ -502,6 +543,14 @@ def fit_distilled_tree(
         )
     rng = np.random.default_rng(config.seed)
     train, heldout = cleaned.split_by_trajectory(config.heldout_fraction, rng)
+    n_policy_train_states = train.n_states
+    if extra is not None:
+        if extra.states.shape[1] != len(feature_names):
+            raise SkillTreeError(
+                f"fit_distilled_tree: extra states have {extra.states.shape[1]} features but "
+                f"{len(feature_names)} feature names were given"
+            )
+        train = HighLevelDataset.concatenate([train, extra])
 
     dropped = constant_features(train.states, feature_names)
     used_columns = [i for i, n in enumerate(feature_names) if n not in set(dropped)]
@@ -550,5 +599,48 @@ def fit_distilled_tree(
         "n_heldout_trajectories": heldout.n_trajectories,
         "n_train_states": train.n_states,
         "n_heldout_states": heldout.n_states,
+        "n_extra_states": train.n_states - n_policy_train_states,
     }
+    return tree, report
+
+
+TreeRollout = Callable[[DistilledTree, int], HighLevelDataset]
+"""(tree, round) -> the trajectories of `tree` acting, with the POLICY's pi_h(.|s) and skill
+labels recorded at every state it visited (`completed` counts the tree's own subtasks)."""
+
+
+def distill_with_dagger(
+    data: HighLevelDataset,
+    feature_names: Sequence[str],
+    skill_names: Sequence[str],
+    config: DistillConfig,
+    rollout: TreeRollout,
+) -> tuple[DistilledTree, dict[str, Any]]:
+    """Fit on `data`, then `config.dagger_rounds` times: roll out the tree, add what it visited
+    (labelled by the policy) to the training set, refit. Returns the last fit.
+
+    The report is the last fit's, plus `dagger`: per round, the CART that acted (round r acts
+    with the tree of round r-1; round 1 with the plain fit) and how it did, i.e. its mean
+    completed subtasks over its roll-outs and its agreement with the policy's most likely
+    skill on the states it visited, measured before those states were added to the fit.
+    """
+    tree, report = fit_distilled_tree(data, feature_names, skill_names, config)
+    visited: list[HighLevelDataset] = []
+    rounds = []
+    for r in range(1, config.dagger_rounds + 1):
+        new = rollout(tree, r)
+        if new.n_states == 0:
+            raise DatasetError(f"DAgger round {r}: the CART roll-outs recorded no state")
+        rounds.append({
+            "round": r,
+            "acting_tree_leaves": tree.n_leaves,
+            "acting_tree_acs": float(np.mean(new.completed)),
+            "on_tree_fidelity": float(np.mean(tree.predict(new.states) == new.most_likely())),
+            "states_added": new.n_states,
+        })
+        visited.append(new)
+        tree, report = fit_distilled_tree(data, feature_names, skill_names, config,
+                                          extra=HighLevelDataset.concatenate(visited))
+    report["dagger"] = rounds
+    report["dagger_rounds"] = config.dagger_rounds
     return tree, report

@@ -8,7 +8,8 @@ states (one seed) with the same frozen decoder, so rows differ only in how skill
 - `SkillTree`: the trained soft-decision-tree policy, skills sampled from its soft mixture;
 - `SkillTree (greedy)`: the same tree, its soft mixture's most likely skill;
 - `SkillTree (hard)`: the same tree with hard routing (most probable leaf, its top skill);
-- `SkillTree D` / `SkillTree DC+D`: the distilled CARTs (k = tree(s), z = fine-tuned Z[k]).
+- `SkillTree D` / `SkillTree DC+D`: the distilled CARTs (k = tree(s), z = fine-tuned Z[k]);
+- `SkillTree DC+D+DAgger`: DC+D refitted on its own roll-outs' states, labelled by the policy.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ whose finished artifact already exists for the same configuration.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,14 @@ console = Console()
 STAGES = ("collect", "pretrain", "train", "distill", "evaluate", "explain")
 VARIANTS = (("D", "distilled_D"), ("DC+D", "distilled_DCD"))
 """The paper's two distilled trees: all roll-outs (D), and only the successful ones (DC+D)."""
+DAGGER_VARIANT = ("DC+D+DAgger", "distilled_DCD_dagger")
+"""Beyond the paper: DC+D refitted on the states its own roll-outs visit (`distill.dagger_rounds`
+> 0), labelled by the policy."""
+
+
+def variants(cfg: Config) -> tuple[tuple[str, str], ...]:
+    """The distilled trees this configuration fits: (name, checkpoint slug), explained last."""
+    return VARIANTS + ((DAGGER_VARIANT,) if cfg.distill.dagger_rounds > 0 else ())
 
 
 # -- shared helpers -----------------------------------------------------------------------------
@@ -121,11 +130,11 @@ def _policy(run_dir: RunDir):
     return tree, codebook
 
 
-def _distilled(run_dir: RunDir):
+def _distilled(cfg: Config, run_dir: RunDir):
     from skilltree.distill import DistilledTree
 
     return {name: DistilledTree.load(run_dir.checkpoints / f"{slug}.json")
-            for name, slug in VARIANTS}
+            for name, slug in variants(cfg)}
 
 
 def _require(cfg: Config, run_dir: RunDir, stage: str, needed_by: str) -> None:
@@ -210,11 +219,14 @@ def run_train(cfg: Config) -> dict[str, Any]:
 
 @torch.no_grad()
 def rollout_high_level(cfg: Config, model: Any, tree: Any, codebook: torch.Tensor,
-                       episodes: int, seed: int):
+                       episodes: int, seed: int, actor: Callable[[np.ndarray], np.ndarray] | None
+                       = None):
     """Roll out the tree policy (skills sampled, as in training); record every decision.
 
-    Returns a `HighLevelDataset`: state, executed skill and pi_h(.|s) at each high-level step,
-    and the subtasks each trajectory completed (in order).
+    Returns a `HighLevelDataset`: state, a skill sampled from the policy and pi_h(.|s) at each
+    high-level step, and the subtasks each trajectory completed (in order). The policy's sample
+    is what runs, unless `actor` (raw states -> skills, e.g. a distilled CART's `predict`) is
+    given: then `actor` acts and the policy only labels the states it visits (DAgger).
     """
     from skilltree.distill import HighLevelDataset
     from skilltree.rl.rollout import HierarchicalCollector, sample_categorical
@@ -227,7 +239,7 @@ def rollout_high_level(cfg: Config, model: Any, tree: Any, codebook: torch.Tenso
         probs = tree.probs(model.normalize_obs(torch.as_tensor(obs, dtype=torch.float32)))
         probs = probs.numpy().astype(np.float64)
         last["probs"], last["skill"] = probs, sample_categorical(probs, rng)
-        return last["skill"]
+        return last["skill"] if actor is None else actor(obs)
 
     collector = HierarchicalCollector(env, model.decode, model.config.horizon, seed=seed,
                                       auto_reset=False)
@@ -254,8 +266,9 @@ def rollout_high_level(cfg: Config, model: Any, tree: Any, codebook: torch.Tenso
 
 
 def run_distill(cfg: Config) -> dict[str, Any]:
-    """Stage 3: roll out the policy, fit the D and DC+D CARTs, measure fidelity."""
-    from skilltree.distill import fit_distilled_tree
+    """Stage 3: roll out the policy, fit the D and DC+D CARTs (and DC+D+DAgger), measure
+    fidelity."""
+    from skilltree.distill import distill_with_dagger, fit_distilled_tree
 
     started = time.perf_counter()
     run_dir = _prepare(cfg)
@@ -273,7 +286,12 @@ def run_distill(cfg: Config) -> dict[str, Any]:
     skill_names = [f"skill {k}" for k in range(len(codebook))]
     reports = {}
     best = int(data.completed.max()) if data.n_trajectories else 0
-    for name, slug in VARIANTS:
+
+    def tree_rollout(distilled: Any, r: int) -> Any:
+        return rollout_high_level(cfg, model, tree, codebook, dcfg.dagger_episodes,
+                                  cfg.seed + 30_000 + 1_000 * r, actor=distilled.predict)
+
+    for name, slug in variants(cfg):
         threshold = None if name == "D" else dcfg.dc_threshold
         if threshold is not None and best <= threshold:
             # No roll-out passes the paper's cleaning threshold (an undertrained policy): keep the
@@ -281,8 +299,12 @@ def run_distill(cfg: Config) -> dict[str, Any]:
             console.print(f"[yellow]distill DC+D: no roll-out completed more than {threshold} "
                           f"subtasks (best {best}); keeping those that completed {best}[/yellow]")
             threshold = best - 1
-        distilled, report = fit_distilled_tree(data, feature_names, skill_names,
-                                               replace(dcfg, dc_threshold=threshold))
+        vcfg = replace(dcfg, dc_threshold=threshold)
+        if (name, slug) == DAGGER_VARIANT:
+            distilled, report = distill_with_dagger(data, feature_names, skill_names, vcfg,
+                                                    tree_rollout)
+        else:
+            distilled, report = fit_distilled_tree(data, feature_names, skill_names, vcfg)
         distilled.save(run_dir.checkpoints / f"{slug}.json")
         report["dc_threshold_used"] = threshold
         reports[name] = report
@@ -305,7 +327,7 @@ def run_evaluate(cfg: Config) -> dict[str, Any]:
     _require(cfg, run_dir, "distill", "evaluate")
     model = _skill_model(run_dir)
     tree, codebook = _policy(run_dir)
-    distilled = _distilled(run_dir)
+    distilled = _distilled(cfg, run_dir)
     ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
     seed = cfg.seed + ecfg.seed_offset
     env = make_env(cfg, ecfg.num_envs, seed)
@@ -360,7 +382,7 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     _require(cfg, run_dir, "distill", "explain")
     model = _skill_model(run_dir)
     tree, codebook = _policy(run_dir)
-    distilled = _distilled(run_dir)
+    distilled = _distilled(cfg, run_dir)
     xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
     play_env = make_env(cfg, cfg.evaluate.num_envs, cfg.seed + 30_000, play=True)
     subtasks = list(play_env.subtasks)
@@ -374,11 +396,13 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     plot_skill_subtask_matrix(matrix, [f"skill {i}" for i in range(k)], subtasks,
                               fig / "skill_subtask_matrix")
 
-    for name, slug in VARIANTS:
+    for name, slug in variants(cfg):
         plot_distilled_tree(distilled[name], fig / f"tree_{slug}", descriptions)
         write_text(fig / f"tree_{slug}.txt", tree_rules_text(distilled[name]))
 
-    dcd = distilled["DC+D"]
+    # The timeline and decision paths explain the last (most refined) tree that was fitted.
+    explained = variants(cfg)[-1][0]
+    dcd = distilled[explained]
     episode = record_episode(make_env(cfg, 1, cfg.seed + 40_000), model.decode, codebook,
                              dcd.predict, h, cfg.seed + 40_000)
     plot_skill_timeline(episode.skills, episode.completions, k, fig / "skill_timeline",
@@ -388,8 +412,8 @@ def run_explain(cfg: Config) -> dict[str, Any]:
         states = load_states_file(xcfg.states_file, model.config.obs_dim)
         source = str(xcfg.states_file)
     else:
-        states, source = episode.states, "the recorded DC+D episode"
-    lines = [f"Decision paths of the DC+D tree for states from {source}.", ""]
+        states, source = episode.states, f"the recorded {explained} episode"
+    lines = [f"Decision paths of the {explained} tree for states from {source}.", ""]
     for i, s in enumerate(states[: xcfg.max_path_states]):
         lines.append(f"state {i}:")
         lines += [f"  {line}" for line in decision_path_text(dcd, s, descriptions)]

@@ -102,8 +102,9 @@ _KITCHEN_COMMON: dict[str, Any] = {
               "eval_every": 100_000, "checkpoint_every": 50_000},
     # Kitchen episodes are 400 simulated steps, ~1.7 s each: the paper's 1,000 distillation
     # roll-outs and 100 evaluation episodes per row (6 rows) would take ~45 min of one core.
-    # 300 roll-outs and 50 episodes per row keep the whole run inside 150 minutes.
-    "distill": {"dc_threshold": 2, "episodes": 300},
+    # 300 roll-outs and 50 episodes per row keep the whole run inside 150 minutes; DAgger gets
+    # 2 rounds of 50 CART roll-outs (~3 min) instead of MiniKitchen's 4 of 200.
+    "distill": {"dc_threshold": 2, "episodes": 300, "dagger_rounds": 2, "dagger_episodes": 50},
     "evaluate": {"episodes": 50},
 }
 
@@ -137,7 +138,7 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {"total_env_steps": 1600, "num_envs": 4, "warmup_transitions": 32,
                   "batch_size": 32, "eval_every": 800, "eval_episodes": 4,
                   "checkpoint_every": 800, "log_every": 400, "num_threads": 1},
-        "distill": {"episodes": 8},
+        "distill": {"episodes": 8, "dagger_rounds": 1, "dagger_episodes": 4},
         "evaluate": {"episodes": 4, "num_envs": 4},
         "explain": {"episodes_per_skill": 1, "label_windows": 500},
         "baselines": {"vq_spirl": {"prior_steps": 40, "prior_batch_size": 64},

@@ -1,4 +1,5 @@
-"""Stage 3 distillation core: data cleaning, constant features, held-out fidelity, JSON I/O."""
+"""Stage 3 distillation core: data cleaning, constant features, held-out fidelity, DAgger, JSON
+I/O."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from skilltree.distill import (
     HighLevelDataset,
     constant_features,
     dc_filter,
+    distill_with_dagger,
     fit_distilled_tree,
 )
 from skilltree.errors import ArtifactError, DatasetError, SkillTreeError
@@ -309,3 +311,90 @@ def test_config_rejects_bad_values_in_one_line():
         SkillTreeError, match="max_depth must be >= 1, got 0; min_samples_leaf must be >= 1"
     ):
         DistillConfig(max_depth=0, min_samples_leaf=0)
+    with pytest.raises(SkillTreeError, match="dagger_rounds must be >= 0, got -1; "
+                                             "dagger_episodes must be >= 1, got 0"):
+        DistillConfig(dagger_rounds=-1, dagger_episodes=0)
+
+
+def test_concatenate_shifts_trajectory_ids_and_keeps_probs_only_if_all_have_them():
+    a = HighLevelDataset.from_trajectories([np.zeros((2, 2)), np.ones((1, 2))],
+                                           [np.array([0, 1]), np.array([1])], [3, 0],
+                                           [np.full((2, 2), 0.5), np.full((1, 2), 0.5)])
+    b = HighLevelDataset.from_trajectories([np.full((3, 2), 2.0)], [np.array([1, 1, 0])], [4],
+                                           [np.tile([0.2, 0.8], (3, 1))])
+    ab = HighLevelDataset.concatenate([a, b])
+    np.testing.assert_array_equal(ab.trajectory_ids, [0, 0, 1, 2, 2, 2])
+    np.testing.assert_array_equal(ab.completed, [3, 0, 4])
+    np.testing.assert_array_equal(ab.labels, [0, 1, 1, 1, 1, 0])
+    assert ab.policy_probs.shape == (6, 2)
+    no_probs = HighLevelDataset.from_trajectories([np.zeros((1, 2))], [np.array([0])], [1])
+    assert HighLevelDataset.concatenate([a, no_probs]).policy_probs is None
+    with pytest.raises(DatasetError, match="no datasets"):
+        HighLevelDataset.concatenate([])
+
+
+def _region_dataset(lo: float, hi: float, n_traj: int, completed: int, seed: int
+                    ) -> HighLevelDataset:
+    """One feature x in [lo, hi); the "policy" picks skill 1 iff x > 0.5, skill 0 otherwise."""
+    rng = np.random.default_rng(seed)
+    states = [rng.uniform(lo, hi, (10, 1)) for _ in range(n_traj)]
+    labels = [(s[:, 0] > 0.5).astype(np.int64) for s in states]
+    return HighLevelDataset.from_trajectories(states, labels, [completed] * n_traj)
+
+
+def test_extra_states_join_training_uncleaned_and_never_enter_fidelity():
+    # The policy's own roll-outs only visit x < 0.5 (always skill 0): a plain fit is a single
+    # leaf. Extra states at x > 0.5 labelled 1 come from failed roll-outs (completed 0) yet
+    # must be fitted despite dc_threshold = 2, while fidelity stays on the policy's held-out
+    # trajectories, where both trees are right.
+    policy = _region_dataset(0.0, 0.5, 20, completed=3, seed=0)
+    extra = _region_dataset(0.5, 1.0, 5, completed=0, seed=1)
+    cfg = DistillConfig(dc_threshold=2, max_depth=3)
+    plain, rep0 = fit_distilled_tree(policy, ["x"], ["a", "b"], cfg)
+    tree, rep = fit_distilled_tree(policy, ["x"], ["a", "b"], cfg, extra=extra)
+    probe = np.array([[0.2], [0.8]])
+    np.testing.assert_array_equal(plain.predict(probe), [0, 0])
+    np.testing.assert_array_equal(tree.predict(probe), [0, 1])
+    assert rep["n_extra_states"] == 50 and rep0["n_extra_states"] == 0
+    assert rep["n_train_states"] == rep0["n_train_states"] + 50
+    assert rep["n_heldout_states"] == rep0["n_heldout_states"] == 40
+    assert rep["fidelity"] == rep0["fidelity"] == 1.0
+    with pytest.raises(SkillTreeError, match="extra states have 2 features but 1"):
+        fit_distilled_tree(policy, ["x"], ["a", "b"], cfg,
+                           extra=HighLevelDataset.from_trajectories(
+                               [np.zeros((1, 2))], [np.array([0])], [0]))
+
+
+def test_dagger_labels_the_trees_own_states_and_reports_each_acting_tree():
+    # The tree acts: a state it maps to skill 0 stays at x < 0.5, skill 1 moves it to x > 0.5.
+    # The policy's data never reaches x > 0.5, so only DAgger's roll-outs can teach skill 1 there.
+    policy = _region_dataset(0.0, 0.5, 20, completed=3, seed=0)
+    acting = []
+
+    def rollout(tree: DistilledTree, r: int) -> HighLevelDataset:
+        # Visited states cover [0, 1); "completed" counts the tree's right choices per episode.
+        acting.append(tree)
+        states = [np.random.default_rng(100 * r + i).uniform(0, 1, (10, 1)) for i in range(10)]
+        labels = [(s[:, 0] > 0.5).astype(np.int64) for s in states]
+        right = [int(np.sum(tree.predict(s) == lab)) for s, lab in zip(states, labels, strict=True)]
+        return HighLevelDataset.from_trajectories(states, labels, right)
+
+    cfg = DistillConfig(dc_threshold=2, max_depth=3, dagger_rounds=2)
+    tree, rep = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout)
+    assert len(acting) == 2 and [r["round"] for r in rep["dagger"]] == [1, 2]
+    plain, _ = fit_distilled_tree(policy, ["x"], ["a", "b"], cfg)
+    probe = np.linspace(0.01, 0.99, 50)[:, None]
+    np.testing.assert_array_equal(acting[0].predict(probe), plain.predict(probe))
+    first, second = rep["dagger"]
+    # Round 1's tree (the plain fit, always skill 0) is right only where x <= 0.5.
+    assert 0.3 < first["on_tree_fidelity"] < 0.7 and first["acting_tree_leaves"] == 1
+    assert second["on_tree_fidelity"] > 0.95
+    assert second["acting_tree_acs"] > first["acting_tree_acs"]
+    assert first["states_added"] == second["states_added"] == 100
+    assert rep["n_extra_states"] == 200 and rep["dagger_rounds"] == 2
+    np.testing.assert_array_equal(tree.predict(np.array([[0.2], [0.8]])), [0, 1])
+    none, rep0 = distill_with_dagger(policy, ["x"], ["a", "b"],
+                                     DistillConfig(dc_threshold=2, max_depth=3, dagger_rounds=0),
+                                     rollout)
+    assert rep0["dagger"] == [] and len(acting) == 2
+    np.testing.assert_array_equal(none.predict(probe), plain.predict(probe))

@@ -15,6 +15,7 @@ EXPECTED = [
     "checkpoints/skill_model.safetensors", "checkpoints/skill_model.json",
     "checkpoints/policy_tree.json", "checkpoints/policy_codebook.safetensors",
     "checkpoints/distilled_D.json", "checkpoints/distilled_DCD.json",
+    "checkpoints/distilled_DCD_dagger.json", "figures/tree_distilled_DCD_dagger.png",
     "figures/tree_distilled_DCD.png", "figures/tree_distilled_DCD.svg",
     "figures/tree_distilled_DCD.txt", "figures/skill_subtask_matrix.png",
     "figures/skill_timeline.png", "figures/decision_paths.txt",
@@ -44,7 +45,7 @@ def test_results_table_is_well_formed(tiny_run):
     results = json.loads((run / "results.json").read_text())
     names = [r["name"] for r in results["rows"]]
     assert names[1:4] == ["SkillTree", "SkillTree (greedy)", "SkillTree (hard)"]
-    assert names[-2:] == ["SkillTree D", "SkillTree DC+D"]
+    assert names[-3:] == ["SkillTree D", "SkillTree DC+D", "SkillTree DC+D+DAgger"]
     for row in results["rows"]:
         assert 0.0 <= row["acs_mean"] <= 4.0 and row["acs_std"] >= 0.0
         assert row["episodes"] == 4
@@ -53,8 +54,20 @@ def test_results_table_is_well_formed(tiny_run):
     header = next(line for line in table if line.startswith("| Method"))
     assert header.count("|") == len(results["tasks"]) + 5
     body = [line for line in table if line.startswith("| SkillTree")]
-    assert len(body) == 5 and all(line.count("|") == header.count("|") for line in body)
+    assert len(body) == 6 and all(line.count("|") == header.count("|") for line in body)
     assert "±" in body[0]
+
+
+def test_distill_report_has_the_dagger_rounds_and_the_timeline_explains_that_tree(tiny_run):
+    _, _, run = tiny_run
+    distill = json.loads((run / "distill.json").read_text())["variants"]
+    assert "dagger" not in distill["DC+D"]
+    rounds = distill["DC+D+DAgger"]["dagger"]
+    assert [r["round"] for r in rounds] == [1]  # the tiny budget's one round
+    assert rounds[0]["acting_tree_leaves"] == distill["DC+D"]["n_leaves"]
+    assert distill["DC+D+DAgger"]["n_extra_states"] == rounds[0]["states_added"] > 0
+    paths = (run / "figures" / "decision_paths.txt").read_text()
+    assert paths.startswith("Decision paths of the DC+D+DAgger tree")
 
 
 def test_second_run_skips_finished_stages(tiny_run, capsys):
