@@ -7,7 +7,7 @@ import pytest
 from skilltree.cli import main
 from skilltree.config import apply_overrides, build_config
 from skilltree.errors import ArtifactError
-from skilltree.pipeline import run_train
+from skilltree.pipeline import run_train, variants
 
 EXPECTED = [
     "config.json", "dataset.json", "metrics.csv", "pretrain.json", "train.json", "distill.json",
@@ -94,3 +94,10 @@ def test_stage_refuses_missing_input(tmp_path):
                           {"runs_root": str(tmp_path), "progress": False})
     with pytest.raises(ArtifactError, match="has not finished"):
         run_train(cfg)
+
+
+def test_dagger_rounds_zero_fits_only_the_papers_two_trees():
+    cfg = build_config("minikitchen-mkbl", "tiny")
+    assert [name for name, _ in variants(cfg)] == ["D", "DC+D", "DC+D+DAgger"]
+    paper = apply_overrides(cfg, {"distill": {"dagger_rounds": 0}})
+    assert [name for name, _ in variants(paper)] == ["D", "DC+D"]
