@@ -58,6 +58,11 @@ class DistillConfig:
     dc_threshold: int | None = 2
     """Data cleaning: keep trajectories that completed MORE than this many subtasks (2 for Kitchen
     and CALVIN, 1 for Office). None keeps every trajectory (the paper's "SkillTree D")."""
+    dc_min_fraction: float = 0.1
+    """Data cleaning never fits on fewer than this fraction of the roll-outs: when fewer pass
+    `dc_threshold`, the pipeline lowers the threshold one subtask at a time until enough do
+    (`effective_dc_threshold`). Without it, a policy that completes 3 subtasks once in 300
+    roll-outs would give a DC+D tree fitted on that single episode. 0 = only when none pass."""
     heldout_fraction: float = 0.2
     """Fraction of (cleaned) TRAJECTORIES held out to measure fidelity; their states never reach
     the fit, so the number says how well the tree imitates the policy on unseen episodes."""
@@ -84,6 +89,8 @@ class DistillConfig:
             problems.append(f"labels must be most_likely or sampled, got {self.labels!r}")
         if not 0.0 <= self.heldout_fraction < 1.0:
             problems.append(f"heldout_fraction must be in [0, 1), got {self.heldout_fraction}")
+        if not 0.0 <= self.dc_min_fraction <= 1.0:
+            problems.append(f"dc_min_fraction must be in [0, 1], got {self.dc_min_fraction}")
         if self.min_samples_leaf < 1:
             problems.append(f"min_samples_leaf must be >= 1, got {self.min_samples_leaf}")
         if self.dagger_rounds < 0:
@@ -284,6 +291,17 @@ def dc_filter(data: HighLevelDataset, threshold: int | None) -> HighLevelDataset
     if threshold is None:
         return data
     return data.select_trajectories(np.flatnonzero(data.completed > threshold))
+
+
+def effective_dc_threshold(completed: np.ndarray, threshold: int, min_fraction: float) -> int:
+    """The largest threshold <= `threshold` that keeps at least max(1, ceil(min_fraction * T))
+    of the T trajectories (kept = completed MORE than it); -1 keeps every trajectory."""
+    completed = np.asarray(completed, dtype=np.int64)
+    need = max(1, int(np.ceil(min_fraction * completed.size)))
+    t = int(threshold)
+    while t >= 0 and int(np.sum(completed > t)) < need:
+        t -= 1
+    return t
 
 
 def constant_features(states: np.ndarray, names: Sequence[str]) -> list[str]:

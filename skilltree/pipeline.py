@@ -268,7 +268,11 @@ def rollout_high_level(cfg: Config, model: Any, tree: Any, codebook: torch.Tenso
 def run_distill(cfg: Config) -> dict[str, Any]:
     """Stage 3: roll out the policy, fit the D and DC+D CARTs (and DC+D+DAgger), measure
     fidelity."""
-    from skilltree.distill import distill_with_dagger, fit_distilled_tree
+    from skilltree.distill import (
+        distill_with_dagger,
+        effective_dc_threshold,
+        fit_distilled_tree,
+    )
 
     started = time.perf_counter()
     run_dir = _prepare(cfg)
@@ -293,12 +297,17 @@ def run_distill(cfg: Config) -> dict[str, Any]:
 
     for name, slug in variants(cfg):
         threshold = None if name == "D" else dcfg.dc_threshold
-        if threshold is not None and best <= threshold:
-            # No roll-out passes the paper's cleaning threshold (an undertrained policy): keep the
-            # best trajectories instead, and say so in the report and on the console.
-            console.print(f"[yellow]distill DC+D: no roll-out completed more than {threshold} "
-                          f"subtasks (best {best}); keeping those that completed {best}[/yellow]")
-            threshold = best - 1
+        if threshold is not None:
+            # Too few roll-outs pass the paper's cleaning threshold (an undertrained policy):
+            # lower it until enough do, and say so in the report and on the console.
+            used = effective_dc_threshold(data.completed, threshold, dcfg.dc_min_fraction)
+            if used != threshold:
+                passing = int(np.sum(data.completed > threshold))
+                console.print(f"[yellow]distill {name}: {passing} of {data.n_trajectories} "
+                              f"roll-outs completed more than {threshold} subtasks (best {best}, "
+                              f"dc_min_fraction {dcfg.dc_min_fraction}); keeping those that "
+                              f"completed more than {used}[/yellow]")
+            threshold = used
         vcfg = replace(dcfg, dc_threshold=threshold)
         if (name, slug) == DAGGER_VARIANT:
             distilled, report = distill_with_dagger(data, feature_names, skill_names, vcfg,

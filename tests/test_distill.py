@@ -16,6 +16,7 @@ from skilltree.distill import (
     constant_features,
     dc_filter,
     distill_with_dagger,
+    effective_dc_threshold,
     fit_distilled_tree,
 )
 from skilltree.errors import ArtifactError, DatasetError, SkillTreeError
@@ -398,3 +399,15 @@ def test_dagger_labels_the_trees_own_states_and_reports_each_acting_tree():
                                      rollout)
     assert rep0["dagger"] == [] and len(acting) == 2
     np.testing.assert_array_equal(none.predict(probe), plain.predict(probe))
+
+
+def test_effective_dc_threshold_lowers_until_enough_trajectories_pass():
+    completed = np.array([3, 2, 2, 1, 1, 1, 1, 0, 0, 0])  # 10 roll-outs
+    assert effective_dc_threshold(completed, 2, 0.1) == 2  # one of 10 > 2: exactly 10%
+    assert effective_dc_threshold(completed, 2, 0.2) == 1  # > 1 keeps 3 >= 2
+    assert effective_dc_threshold(completed, 2, 0.3) == 1
+    assert effective_dc_threshold(completed, 2, 0.5) == 0  # > 0 keeps 7 >= 5
+    assert effective_dc_threshold(completed, 2, 0.8) == -1  # every trajectory
+    assert effective_dc_threshold(np.array([1, 1, 0]), 2, 0.0) == 0  # none > 2: keep the best
+    with pytest.raises(SkillTreeError, match="dc_min_fraction must be in"):
+        DistillConfig(dc_min_fraction=1.5)
