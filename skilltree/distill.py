@@ -633,16 +633,22 @@ def distill_with_dagger(
     skill_names: Sequence[str],
     config: DistillConfig,
     rollout: TreeRollout,
+    start: tuple[DistilledTree, dict[str, Any]] | None = None,
 ) -> tuple[DistilledTree, dict[str, Any]]:
     """Fit on `data`, then `config.dagger_rounds` times: roll out the tree, add what it visited
     (labelled by the policy) to the training set, refit. Returns the last fit.
+
+    `start` is the plain fit `fit_distilled_tree(data, feature_names, skill_names, config)`
+    when the caller already has it (the pipeline's DC+D tree); it is not fitted again.
 
     The report is the last fit's, plus `dagger`: per round, the CART that acted (round r acts
     with the tree of round r-1; round 1 with the plain fit) and how it did, i.e. its mean
     completed subtasks over its roll-outs and its agreement with the policy's most likely
     skill on the states it visited, measured before those states were added to the fit.
     """
-    tree, report = fit_distilled_tree(data, feature_names, skill_names, config)
+    if start is None:
+        start = fit_distilled_tree(data, feature_names, skill_names, config)
+    tree, report = start[0], dict(start[1])
     visited: list[HighLevelDataset] = []
     rounds = []
     for r in range(1, config.dagger_rounds + 1):

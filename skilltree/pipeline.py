@@ -295,25 +295,28 @@ def run_distill(cfg: Config) -> dict[str, Any]:
         return rollout_high_level(cfg, model, tree, codebook, dcfg.dagger_episodes,
                                   cfg.seed + 30_000 + 1_000 * r, actor=distilled.predict)
 
+    # One cleaning threshold for DC+D and DC+D+DAgger. Too few roll-outs passing the paper's
+    # (an undertrained policy): lower it until enough do, and say so on the console and in the
+    # report (`dc_threshold_used`).
+    dc = dcfg.dc_threshold
+    if dc is not None:
+        dc = effective_dc_threshold(data.completed, dc, dcfg.dc_min_fraction)
+        if dc != dcfg.dc_threshold:
+            passing = int(np.sum(data.completed > dcfg.dc_threshold))
+            console.print(f"[yellow]distill DC+D: {passing} of {data.n_trajectories} roll-outs "
+                          f"completed more than {dcfg.dc_threshold} subtasks (best {best}, "
+                          f"dc_min_fraction {dcfg.dc_min_fraction}); keeping those that "
+                          f"completed more than {dc}[/yellow]")
+    fitted: dict[str, Any] = {}
     for name, slug in variants(cfg):
-        threshold = None if name == "D" else dcfg.dc_threshold
-        if threshold is not None:
-            # Too few roll-outs pass the paper's cleaning threshold (an undertrained policy):
-            # lower it until enough do, and say so in the report and on the console.
-            used = effective_dc_threshold(data.completed, threshold, dcfg.dc_min_fraction)
-            if used != threshold:
-                passing = int(np.sum(data.completed > threshold))
-                console.print(f"[yellow]distill {name}: {passing} of {data.n_trajectories} "
-                              f"roll-outs completed more than {threshold} subtasks (best {best}, "
-                              f"dc_min_fraction {dcfg.dc_min_fraction}); keeping those that "
-                              f"completed more than {used}[/yellow]")
-            threshold = used
+        threshold = None if name == "D" else dc
         vcfg = replace(dcfg, dc_threshold=threshold)
-        if (name, slug) == DAGGER_VARIANT:
+        if (name, slug) == DAGGER_VARIANT:  # DAgger starts from the DC+D tree just fitted
             distilled, report = distill_with_dagger(data, feature_names, skill_names, vcfg,
-                                                    tree_rollout)
+                                                    tree_rollout, start=fitted["DC+D"])
         else:
             distilled, report = fit_distilled_tree(data, feature_names, skill_names, vcfg)
+        fitted[name] = (distilled, report)
         distilled.save(run_dir.checkpoints / f"{slug}.json")
         report["dc_threshold_used"] = threshold
         reports[name] = report
@@ -411,9 +414,9 @@ def run_explain(cfg: Config) -> dict[str, Any]:
 
     # The timeline and decision paths explain the last (most refined) tree that was fitted.
     explained = variants(cfg)[-1][0]
-    dcd = distilled[explained]
+    explained_tree = distilled[explained]
     episode = record_episode(make_env(cfg, 1, cfg.seed + 40_000), model.decode, codebook,
-                             dcd.predict, h, cfg.seed + 40_000)
+                             explained_tree.predict, h, cfg.seed + 40_000)
     plot_skill_timeline(episode.skills, episode.completions, k, fig / "skill_timeline",
                         descriptions)
 
@@ -425,7 +428,7 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     lines = [f"Decision paths of the {explained} tree for states from {source}.", ""]
     for i, s in enumerate(states[: xcfg.max_path_states]):
         lines.append(f"state {i}:")
-        lines += [f"  {line}" for line in decision_path_text(dcd, s, descriptions)]
+        lines += [f"  {line}" for line in decision_path_text(explained_tree, s, descriptions)]
         lines.append("")
     write_text(fig / "decision_paths.txt", "\n".join(lines))
     soft = tree.explain(model.normalize_obs(torch.as_tensor(states[0], dtype=torch.float32)))

@@ -394,10 +394,16 @@ def test_dagger_labels_the_trees_own_states_and_reports_each_acting_tree():
     assert first["states_added"] == second["states_added"] == 100
     assert rep["n_extra_states"] == 200 and rep["dagger_rounds"] == 2
     np.testing.assert_array_equal(tree.predict(np.array([[0.2], [0.8]])), [0, 1])
+    # A caller that already holds the plain fit passes it as `start`: nothing changes.
+    again, rep_again = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout,
+                                           start=(plain, fit_distilled_tree(policy, ["x"],
+                                                                            ["a", "b"], cfg)[1]))
+    np.testing.assert_array_equal(again.predict(probe), tree.predict(probe))
+    assert rep_again["dagger"] == rep["dagger"] and len(acting) == 4
     none, rep0 = distill_with_dagger(policy, ["x"], ["a", "b"],
                                      DistillConfig(dc_threshold=2, max_depth=3, dagger_rounds=0),
                                      rollout)
-    assert rep0["dagger"] == [] and len(acting) == 2
+    assert rep0["dagger"] == [] and len(acting) == 4
     np.testing.assert_array_equal(none.predict(probe), plain.predict(probe))
 
 
