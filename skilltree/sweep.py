@@ -135,6 +135,10 @@ class MethodSpec:
     needs: tuple[str, ...] = ()
     """Methods whose cell of the same env and seed must finish first when both are in the sweep
     (the runs this one reuses); if that cell fails, this one trains what it needs itself."""
+    ignores: tuple[str, ...] = ()
+    """Config sections the method never reads. They are left out of its cell fingerprint, so
+    changing them (e.g. SkillTree's distillation) neither reruns its finished cells nor
+    discards an interrupted cell's checkpoints."""
 
 
 def prepare_dataset(cfg: Config) -> None:
@@ -175,7 +179,7 @@ METHODS: dict[str, MethodSpec] = {
                             curve_stage="train", prepare=prepare_dataset, suffix=""),
     **{name: MethodSpec(run=_BaselineRun(name), curve_metric="eval/acs_mean",
                         prepare=prepare_dataset, available=_baselines_available,
-                        suffix=f"-{name}", needs=needs)
+                        suffix=f"-{name}", needs=needs, ignores=("distill", "explain"))
        for name, needs in (("spirl", ()), ("vq-spirl", ("skilltree",)), ("bc-sac", ()),
                            ("cart", ("spirl",)))},
 }
@@ -257,11 +261,12 @@ def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def cell_fingerprint(method: str, cfg: Config) -> str:
-    """Hash of what determines a cell's results: the method and its config, minus where it lives
-    and how it is shown, so a moved sweep folder or another --progress still resumes."""
+def cell_fingerprint(method: str, cfg: Config, ignores: Sequence[str] = ()) -> str:
+    """Hash of what determines a cell's results: the method and its config, minus where it lives,
+    how it is shown and the sections in `ignores`, so a moved sweep folder, another --progress
+    or a change to a section the method never reads still resumes."""
     d = cfg.to_dict()
-    for key in ("runs_root", "run_name", "config", "resume", "progress"):
+    for key in ("runs_root", "run_name", "config", "resume", "progress", *ignores):
         d.pop(key, None)
     return fingerprint({"method": method, "config": d})
 
@@ -298,7 +303,8 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
                               runs_root=folder if spec.suffix is not None else folder / method,
                               run_name=f"seed{seed}", resume=sweep.resume, progress=False)
                 cells.append(Cell(env=env_name, method=method, seed=int(seed), config=cfg,
-                                  run=spec.run, fingerprint=cell_fingerprint(method, cfg),
+                                  run=spec.run,
+                                  fingerprint=cell_fingerprint(method, cfg, spec.ignores),
                                   suffix=spec.suffix or "",
                                   needs=tuple(m for m in spec.needs if m in sweep.methods)))
     if len({c.key for c in cells}) != len(cells):

@@ -123,6 +123,22 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
     assert {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"} <= set(METHODS)
 
 
+def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
+    # A change to SkillTree's distillation must not restart an interrupted baseline cell (and
+    # lose its RL checkpoints); a change to a section the baseline reads must.
+    def fingerprints(*overrides):
+        sweep = sweep_config(tmp_path, methods=("skilltree", "bc-sac"), seeds=(0,),
+                             overrides=overrides)
+        return {c.method: c.fingerprint for c in plan_cells(sweep)}
+
+    base = fingerprints()
+    distill = fingerprints("distill.dagger_rounds=0", "explain.episodes_per_skill=3")
+    train = fingerprints("train.delta=2.5")
+    assert distill["skilltree"] != base["skilltree"]
+    assert distill["bc-sac"] == base["bc-sac"]
+    assert train["bc-sac"] != base["bc-sac"] and train["skilltree"] != base["skilltree"]
+
+
 # -- running, resuming, failing -------------------------------------------------------------------
 @dataclass(frozen=True)
 class ReusingMethod:
