@@ -16,7 +16,9 @@ Beyond the paper, `distill_with_dagger` refits the CART on the states that the C
 visits, labelled by the policy (DAgger, Ross et al. 2011; the policy-extraction step of VIPER,
 Bastani et al. 2018). A tree fitted only to the policy's own roll-outs makes a few mistakes per
 episode, and each mistake leads it into states the policy never visited, where it has seen no
-data; labelling those states with the policy's choice is what closes that gap.
+data; labelling those states with the policy's choice is what closes that gap. A refit can also
+make things worse (a new split that one bad round's states pulled in), so by default the tree
+kept is the round whose own roll-outs completed the most subtasks, not simply the last.
 
 Trees are saved as JSON of the fitted arrays and reloaded into a real `DecisionTreeClassifier`
 by setting the Cython `Tree` state from those arrays, so no artifact is ever unpickled.
@@ -74,6 +76,10 @@ class DistillConfig:
     and DC+D trees."""
     dagger_episodes: int = 200
     """CART roll-outs per DAgger round."""
+    dagger_select: bool = True
+    """Keep the DAgger tree (the start tree included) whose own `dagger_episodes` roll-outs
+    completed the most subtasks on average (ties: the later). The last refit gets one extra
+    batch of roll-outs to compete, whose states are not added. False keeps the last refit."""
     seed: int = 0
     """Seeds the held-out split and the CART's tie-breaking (`random_state`)."""
 
@@ -636,22 +642,27 @@ def distill_with_dagger(
     start: tuple[DistilledTree, dict[str, Any]] | None = None,
 ) -> tuple[DistilledTree, dict[str, Any]]:
     """Fit on `data`, then `config.dagger_rounds` times: roll out the tree, add what it visited
-    (labelled by the policy) to the training set, refit. Returns the last fit.
+    (labelled by the policy) to the training set, refit. Returns the selected fit.
 
     `start` is the plain fit `fit_distilled_tree(data, feature_names, skill_names, config)`
     when the caller already has it (the pipeline's DC+D tree); it is not fitted again.
+    `rollout(tree, r)` must use fresh seeds for every `r`: round r = dagger_rounds + 1 is the
+    selection roll-out of the last refit.
 
-    The report is the last fit's, plus `dagger`: per round, the CART that acted (round r acts
-    with the tree of round r-1; round 1 with the plain fit) and how it did, i.e. its mean
+    The report is the selected fit's, plus `dagger`: per round, the CART that acted (round r
+    acts with the tree of round r-1; round 1 with the plain fit) and how it did, i.e. its mean
     completed subtasks over its roll-outs and its agreement with the policy's most likely
-    skill on the states it visited, measured before those states were added to the fit.
+    skill on the states it visited, measured before those states were added to the fit; and
+    `dagger_selected_round`, the round whose refit was kept (0: the plain fit).
     """
     if start is None:
         start = fit_distilled_tree(data, feature_names, skill_names, config)
-    tree, report = start[0], dict(start[1])
+    fits = [(start[0], dict(start[1]))]
     visited: list[HighLevelDataset] = []
     rounds = []
-    for r in range(1, config.dagger_rounds + 1):
+    last = config.dagger_rounds + (1 if config.dagger_select and config.dagger_rounds else 0)
+    for r in range(1, last + 1):
+        tree = fits[-1][0]
         new = rollout(tree, r)
         if new.n_states == 0:
             raise DatasetError(f"DAgger round {r}: the CART roll-outs recorded no state")
@@ -660,11 +671,20 @@ def distill_with_dagger(
             "acting_tree_leaves": tree.n_leaves,
             "acting_tree_acs": float(np.mean(new.completed)),
             "on_tree_fidelity": float(np.mean(tree.predict(new.states) == new.most_likely())),
-            "states_added": new.n_states,
+            "states_added": new.n_states if r <= config.dagger_rounds else 0,
         })
+        if r > config.dagger_rounds:
+            break  # the selection roll-out: scored, not learned from
         visited.append(new)
-        tree, report = fit_distilled_tree(data, feature_names, skill_names, config,
-                                          extra=HighLevelDataset.concatenate(visited))
+        fits.append(fit_distilled_tree(data, feature_names, skill_names, config,
+                                       extra=HighLevelDataset.concatenate(visited)))
+    if config.dagger_select and config.dagger_rounds:
+        scores = [r["acting_tree_acs"] for r in rounds]  # scores[i] belongs to fits[i]
+        selected = max(range(len(scores)), key=lambda i: (scores[i], i))
+    else:
+        selected = len(fits) - 1
+    tree, report = fits[selected][0], dict(fits[selected][1])
     report["dagger"] = rounds
     report["dagger_rounds"] = config.dagger_rounds
+    report["dagger_selected_round"] = selected
     return tree, report

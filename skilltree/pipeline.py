@@ -320,8 +320,10 @@ def run_distill(cfg: Config) -> dict[str, Any]:
         distilled.save(run_dir.checkpoints / f"{slug}.json")
         report["dc_threshold_used"] = threshold
         reports[name] = report
+        kept = (f", kept round {report['dagger_selected_round']} of {dcfg.dagger_rounds}"
+                if "dagger_selected_round" in report else "")
         console.print(f"distill {name}: {report['n_leaves']} leaves, depth {report['depth']}, "
-                      f"held-out fidelity {report['fidelity']}")
+                      f"held-out fidelity {report['fidelity']}{kept}")
     out = {"rollout_acs_mean": float(np.mean(data.completed)), "trajectories": data.n_trajectories,
            "variants": reports}
     write_json(run_dir.file("distill.json"), out)

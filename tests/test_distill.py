@@ -382,29 +382,64 @@ def test_dagger_labels_the_trees_own_states_and_reports_each_acting_tree():
 
     cfg = DistillConfig(dc_threshold=2, max_depth=3, dagger_rounds=2)
     tree, rep = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout)
-    assert len(acting) == 2 and [r["round"] for r in rep["dagger"]] == [1, 2]
+    # Two learning rounds, then the selection roll-out of the last refit (nothing added).
+    assert len(acting) == 3 and [r["round"] for r in rep["dagger"]] == [1, 2, 3]
     plain, _ = fit_distilled_tree(policy, ["x"], ["a", "b"], cfg)
     probe = np.linspace(0.01, 0.99, 50)[:, None]
     np.testing.assert_array_equal(acting[0].predict(probe), plain.predict(probe))
-    first, second = rep["dagger"]
+    first, second, selection = rep["dagger"]
     # Round 1's tree (the plain fit, always skill 0) is right only where x <= 0.5.
     assert 0.3 < first["on_tree_fidelity"] < 0.7 and first["acting_tree_leaves"] == 1
     assert second["on_tree_fidelity"] > 0.95
     assert second["acting_tree_acs"] > first["acting_tree_acs"]
     assert first["states_added"] == second["states_added"] == 100
+    assert selection["states_added"] == 0
     assert rep["n_extra_states"] == 200 and rep["dagger_rounds"] == 2
+    assert rep["dagger_selected_round"] in (1, 2)  # both refits are right everywhere: ties
     np.testing.assert_array_equal(tree.predict(np.array([[0.2], [0.8]])), [0, 1])
     # A caller that already holds the plain fit passes it as `start`: nothing changes.
     again, rep_again = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout,
                                            start=(plain, fit_distilled_tree(policy, ["x"],
                                                                             ["a", "b"], cfg)[1]))
     np.testing.assert_array_equal(again.predict(probe), tree.predict(probe))
-    assert rep_again["dagger"] == rep["dagger"] and len(acting) == 4
+    assert rep_again["dagger"] == rep["dagger"] and len(acting) == 6
     none, rep0 = distill_with_dagger(policy, ["x"], ["a", "b"],
                                      DistillConfig(dc_threshold=2, max_depth=3, dagger_rounds=0),
                                      rollout)
-    assert rep0["dagger"] == [] and len(acting) == 4
+    assert rep0["dagger"] == [] and len(acting) == 6 and rep0["dagger_selected_round"] == 0
     np.testing.assert_array_equal(none.predict(probe), plain.predict(probe))
+
+
+def test_dagger_keeps_the_round_whose_own_rollouts_scored_best():
+    # Round r's roll-outs score the tree of round r-1; scores 1, 3, 2 for rounds 1-3 mean the
+    # refit after round 1 (which acted in round 2) is kept, not the last refit (round 3's
+    # selection roll-out). Each round visits another region, so the three trees differ.
+    policy = _region_dataset(0.0, 0.5, 20, completed=3, seed=0)
+    acting: list[DistilledTree] = []
+    scores = {1: 1, 2: 3, 3: 2}
+
+    def rollout(tree: DistilledTree, r: int) -> HighLevelDataset:
+        acting.append(tree)
+        lo = 0.5 + 0.15 * (r - 1)
+        states = [np.random.default_rng(10 * r + i).uniform(lo, lo + 0.15, (10, 1))
+                  for i in range(5)]
+        labels = [np.full(10, r % 2, dtype=np.int64) for _ in states]
+        return HighLevelDataset.from_trajectories(states, labels, [scores[r]] * 5)
+
+    cfg = DistillConfig(dc_threshold=2, max_depth=4, dagger_rounds=2)
+    tree, rep = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout)
+    assert [r["acting_tree_acs"] for r in rep["dagger"]] == [1.0, 3.0, 2.0]
+    assert rep["dagger_selected_round"] == 1 and rep["n_extra_states"] == 50
+    probe = np.linspace(0.01, 0.99, 99)[:, None]
+    np.testing.assert_array_equal(tree.predict(probe), acting[1].predict(probe))
+    assert not np.array_equal(acting[1].predict(probe), acting[2].predict(probe))
+    last, rep_last = distill_with_dagger(policy, ["x"], ["a", "b"],
+                                         DistillConfig(dc_threshold=2, max_depth=4,
+                                                       dagger_rounds=2, dagger_select=False),
+                                         rollout)
+    assert len(rep_last["dagger"]) == 2 and rep_last["dagger_selected_round"] == 2
+    np.testing.assert_array_equal(last.predict(probe), acting[2].predict(probe))  # same fits
+    assert rep_last["n_extra_states"] == 100
 
 
 def test_effective_dc_threshold_lowers_until_enough_trajectories_pass():

@@ -63,9 +63,13 @@ def test_distill_report_has_the_dagger_rounds_and_the_timeline_explains_that_tre
     distill = json.loads((run / "distill.json").read_text())["variants"]
     assert "dagger" not in distill["DC+D"]
     rounds = distill["DC+D+DAgger"]["dagger"]
-    assert [r["round"] for r in rounds] == [1]  # the tiny budget's one round
+    # The tiny budget's one round, then the selection roll-out of its refit.
+    assert [r["round"] for r in rounds] == [1, 2]
     assert rounds[0]["acting_tree_leaves"] == distill["DC+D"]["n_leaves"]
-    assert distill["DC+D+DAgger"]["n_extra_states"] == rounds[0]["states_added"] > 0
+    assert rounds[0]["states_added"] > 0 and rounds[1]["states_added"] == 0
+    kept = distill["DC+D+DAgger"]["dagger_selected_round"]
+    assert kept == (1 if rounds[1]["acting_tree_acs"] >= rounds[0]["acting_tree_acs"] else 0)
+    assert distill["DC+D+DAgger"]["n_extra_states"] == (rounds[0]["states_added"] if kept else 0)
     paths = (run / "figures" / "decision_paths.txt").read_text()
     assert paths.startswith("Decision paths of the DC+D+DAgger tree")
 
