@@ -93,12 +93,15 @@ with the paper's 280-step numbers."""
 _KITCHEN_COMMON: dict[str, Any] = {
     # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
     "pretrain": {"num_skills": 16, "prior_depth": 6},
-    # delta 1.5 is method.md's Kitchen value. Env-step budget: 500k steps. FrankaKitchen-v1
-    # steps at ~236 steps/s on one idle core here (benchmarks/bench_kitchen_rl.py), so the
-    # simulation alone is ~35 min of the budget. The critic is two 256-wide layers, not the
-    # authors' five: an update then costs ~21 ms instead of ~48 ms (with its layer norm), which
-    # keeps RL at ~1.5x raw simulation (measured 1.52) at one update per 10-step transition.
-    "train": {"delta": 1.5, "total_env_steps": 500_000, "critic_layers": 2,
+    # delta 1.5 is method.md's Kitchen value. Env-step budget: 600k steps, the budget of the
+    # README's measured Kitchen runs (seed 0 learned its first subtask only after 300k, seed 1
+    # not in 600k: sparse reward waits on the prior's exploration). FrankaKitchen-v1 steps at
+    # ~236 steps/s on one idle core of the older dev box (benchmarks/bench_kitchen_rl.py), so
+    # the simulation alone is ~42 min of the budget there. The critic is two 256-wide layers,
+    # not the authors' five: an update then costs ~21 ms instead of ~48 ms (with its layer
+    # norm), which keeps RL at ~1.5x raw simulation (measured 1.52) at one update per 10-step
+    # transition.
+    "train": {"delta": 1.5, "total_env_steps": 600_000, "critic_layers": 2,
               "eval_every": 100_000, "checkpoint_every": 50_000},
     # Kitchen episodes are 400 simulated steps, ~1.7 s each: the paper's 1,000 distillation
     # roll-outs and 100 evaluation episodes per row (6 rows) would take ~45 min of one core.
