@@ -384,7 +384,7 @@ def test_dagger_labels_the_trees_own_states_and_reports_each_acting_tree():
     tree, rep = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout)
     # Two learning rounds, then the selection roll-out of the last refit (nothing added).
     assert len(acting) == 3 and [r["round"] for r in rep["dagger"]] == [1, 2, 3]
-    plain, _ = fit_distilled_tree(policy, ["x"], ["a", "b"], cfg)
+    plain, plain_report = fit_distilled_tree(policy, ["x"], ["a", "b"], cfg)
     probe = np.linspace(0.01, 0.99, 50)[:, None]
     np.testing.assert_array_equal(acting[0].predict(probe), plain.predict(probe))
     first, second, selection = rep["dagger"]
@@ -399,8 +399,7 @@ def test_dagger_labels_the_trees_own_states_and_reports_each_acting_tree():
     np.testing.assert_array_equal(tree.predict(np.array([[0.2], [0.8]])), [0, 1])
     # A caller that already holds the plain fit passes it as `start`: nothing changes.
     again, rep_again = distill_with_dagger(policy, ["x"], ["a", "b"], cfg, rollout,
-                                           start=(plain, fit_distilled_tree(policy, ["x"],
-                                                                            ["a", "b"], cfg)[1]))
+                                           start=(plain, plain_report))
     np.testing.assert_array_equal(again.predict(probe), tree.predict(probe))
     assert rep_again["dagger"] == rep["dagger"] and len(acting) == 6
     none, rep0 = distill_with_dagger(policy, ["x"], ["a", "b"],
