@@ -92,7 +92,10 @@ with the paper's 280-step numbers."""
 
 _KITCHEN_COMMON: dict[str, Any] = {
     # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
-    "pretrain": {"num_skills": 16, "prior_depth": 6},
+    "pretrain": {"num_skills": 16, "prior_depth": 6,
+                 # The measured Kitchen runs used 6,000 steps; 24,000 did not lower the held-out
+                 # action error there (0.0109 at 11.5k vs 0.0106 at 6k), so Kitchen keeps them.
+                 "steps": 6000},
     # delta 1.5 is method.md's Kitchen value. Env-step budget: 600k steps, the budget of the
     # README's measured Kitchen runs (seed 0 learned its first subtask only after 300k, seed 1
     # not in 600k: sparse reward waits on the prior's exploration). FrankaKitchen-v1 steps at
