@@ -15,7 +15,7 @@ states (one seed) with the same frozen decoder, so rows differ only in how skill
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -48,12 +48,18 @@ class PolicyResult:
     """Success rate of each subtask of the task, counted in order (the reward's definition)."""
     length_mean: float
     episodes: int
+    out_of_order: dict[str, float] = field(default_factory=dict)
+    """Fraction of episodes in which each task subtask was completed before its turn, which
+    caps that episode's ACS below it (a completion event happens once per episode). Why: a
+    policy can stall at k subtasks because it never learns the next one, or because it has
+    already spent it earlier (e.g. opening the slide cabinet on the way to the microwave);
+    only this tells the two apart. Empty when the env does not name its subtasks."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.name, "acs_mean": self.acs_mean, "acs_std": self.acs_std,
             "leaves": self.leaves, "success": self.success, "length_mean": self.length_mean,
-            "episodes": self.episodes,
+            "episodes": self.episodes, "out_of_order": self.out_of_order,
         }
 
 
@@ -69,7 +75,10 @@ def evaluate_policy(
     horizon: int,
     leaves: int | None = None,
 ) -> PolicyResult:
-    """Run `episodes` episodes of one high-level policy and summarise them."""
+    """Run `episodes` episodes of one high-level policy and summarise them.
+
+    Out-of-order rates need the env's `subtasks` (the names indexing `info["subtask_done"]`).
+    """
     eps = run_episodes(env, decode, codebook, select, episodes, horizon, seed=seed)
     acs = np.array([e.num_completed for e in eps], dtype=np.float64)
     # Subtask j of the task counts as achieved iff at least j+1 were completed in order.
@@ -77,21 +86,43 @@ def evaluate_policy(
     return PolicyResult(
         name=name, acs_mean=float(acs.mean()), acs_std=float(acs.std()), leaves=leaves,
         success=success, length_mean=float(np.mean([e.length for e in eps])), episodes=len(eps),
+        out_of_order=out_of_order_rates(eps, tasks, getattr(env, "subtasks", None)),
     )
+
+
+def out_of_order_rates(episodes: Sequence[Any], tasks: Sequence[str],
+                       subtasks: Sequence[str] | None) -> dict[str, float]:
+    """Per task subtask, the fraction of episodes whose completion event came before its turn.
+
+    Task subtask j was completed in order iff the episode's in-order count exceeds j; an event
+    of it without that came out of order (before its turn, or after the task had stalled).
+    """
+    if subtasks is None or not episodes:
+        return {}
+    names = list(subtasks)
+    done = np.stack([np.asarray(e.subtask_done, dtype=bool) for e in episodes])
+    if done.shape[1] != len(names) or any(t not in names for t in tasks):
+        return {}
+    acs = np.array([e.num_completed for e in episodes])
+    return {t: float(np.mean(done[:, names.index(t)] & (acs <= j)))
+            for j, t in enumerate(tasks)}
 
 
 def results_table(rows: Sequence[PolicyResult], tasks: Sequence[str], title: str) -> str:
     """The paper's Table 1 layout (method, ACS mean +- std, leaves) plus per-subtask success."""
-    head = ["Method", "ACS", "Leaves", *[f"{t}" for t in tasks], "Ep. length"]
+    head = ["Method", "ACS", "Leaves", *[f"{t}" for t in tasks], "Ep. length", "Out of order"]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |",
              "|" + "|".join(["---"] * len(head)) + "|"]
     for r in rows:
         leaves = "-" if r.leaves is None else str(r.leaves)
+        early = ", ".join(f"{t} {r.out_of_order[t]:.2f}" for t in tasks
+                          if r.out_of_order.get(t, 0.0) > 0) or "-"
         cells = [r.name, f"{r.acs_mean:.2f} ± {r.acs_std:.2f}", leaves,
-                 *[f"{r.success[t]:.2f}" for t in tasks], f"{r.length_mean:.0f}"]
+                 *[f"{r.success[t]:.2f}" for t in tasks], f"{r.length_mean:.0f}", early]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(f"ACS = subtasks completed in the prescribed order, mean ± std over "
                  f"{rows[0].episodes if rows else 0} episodes; subtask columns = fraction of "
-                 f"episodes that completed that subtask in order.")
+                 f"episodes that completed that subtask in order; out of order = fraction of "
+                 f"episodes that completed it before its turn (it then never counts).")
     return "\n".join(lines) + "\n"

@@ -333,12 +333,31 @@ def run_distill(cfg: Config) -> dict[str, Any]:
 
 def run_evaluate(cfg: Config) -> dict[str, Any]:
     """Evaluate every policy on the same start states; write results.json and results.md."""
-    from skilltree.evaluate import evaluate_policy, results_table
-    from skilltree.rl.rollout import tree_selector
+    from skilltree.evaluate import results_table
 
     started = time.perf_counter()
     run_dir = _prepare(cfg)
     _require(cfg, run_dir, "distill", "evaluate")
+    rows = evaluate_run(cfg, run_dir)
+    tasks = cfg.preset.tasks
+    title = f"{cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
+    table = results_table(rows, tasks, title)
+    results = {"env": cfg.preset.env_id, "tasks": list(tasks), "seed": cfg.seed,
+               "dataset_id": cfg.dataset_ref(), "episodes": cfg.evaluate.episodes,
+               "rows": [r.to_dict() for r in rows]}
+    write_json(run_dir.file("results.json"), results)
+    write_text(run_dir.file("results.md"), table)
+    console.print(table)
+    _finish(cfg, run_dir, "evaluate", started)
+    return results
+
+
+def evaluate_run(cfg: Config, run_dir: RunDir) -> list[Any]:
+    """Every policy of a trained run on the same start states (`PolicyResult` rows); writes
+    nothing, so a finished run can be re-examined without touching it."""
+    from skilltree.evaluate import evaluate_policy
+    from skilltree.rl.rollout import tree_selector
+
     model = _skill_model(run_dir)
     tree, codebook = _policy(run_dir)
     distilled = _distilled(cfg, run_dir)
@@ -359,20 +378,8 @@ def run_evaluate(cfg: Config) -> dict[str, Any]:
     ]
     for name, dt in distilled.items():
         policies.append((f"SkillTree {name}", dt.predict, codebook, dt.n_leaves))
-    rows = []
-    for name, select, cb, leaves in policies:
-        rows.append(evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes,
-                                    seed, h, leaves))
-    title = f"{cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
-    table = results_table(rows, tasks, title)
-    results = {"env": cfg.preset.env_id, "tasks": list(tasks), "seed": cfg.seed,
-               "dataset_id": cfg.dataset_ref(), "episodes": ecfg.episodes,
-               "rows": [r.to_dict() for r in rows]}
-    write_json(run_dir.file("results.json"), results)
-    write_text(run_dir.file("results.md"), table)
-    console.print(table)
-    _finish(cfg, run_dir, "evaluate", started)
-    return results
+    return [evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
+                            leaves) for name, select, cb, leaves in policies]
 
 
 def run_explain(cfg: Config) -> dict[str, Any]:

@@ -50,9 +50,11 @@ def test_results_table_is_well_formed(tiny_run):
         assert 0.0 <= row["acs_mean"] <= 4.0 and row["acs_std"] >= 0.0
         assert row["episodes"] == 4
         assert set(row["success"]) == set(results["tasks"])
+        assert set(row["out_of_order"]) == set(results["tasks"])
     table = (run / "results.md").read_text().splitlines()
     header = next(line for line in table if line.startswith("| Method"))
-    assert header.count("|") == len(results["tasks"]) + 5
+    assert header.count("|") == len(results["tasks"]) + 6
+    assert "Out of order" in header
     body = [line for line in table if line.startswith("| SkillTree")]
     assert len(body) == 6 and all(line.count("|") == header.count("|") for line in body)
     assert "±" in body[0]

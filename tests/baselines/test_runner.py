@@ -71,10 +71,12 @@ def test_results_json_rows_and_markdown(runs, name) -> None:
     assert [r["name"] for r in results["rows"]] == ROWS[name]
     for row in results["rows"]:
         assert set(row) == {"name", "acs_mean", "acs_std", "leaves", "success", "length_mean",
-                            "episodes"}
+                            "episodes", "out_of_order"}
         assert row["episodes"] == cfg.evaluate.episodes
         assert 0.0 <= row["acs_mean"] <= 4.0
         assert list(row["success"]) == list(cfg.preset.tasks)
+        assert list(row["out_of_order"]) == list(cfg.preset.tasks)
+        assert all(0.0 <= v <= 1.0 for v in row["out_of_order"].values())
     assert out[name]["rows"] == results["rows"] and out[name]["skipped"] is False
     table = run_dir.file("results.md").read_text()
     assert all(f"| {r} |" in table for r in ROWS[name])
