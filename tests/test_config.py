@@ -79,3 +79,12 @@ def test_stage_fingerprints_track_upstream_changes():
                                     "train": {"num_threads": 5}})
     assert all(base.stage_fingerprint(s) == faster.stage_fingerprint(s)
                for s in ("collect", "pretrain", "train", "explain"))
+
+
+def test_minikitchen_preset_collects_its_measured_dataset_size() -> None:
+    from skilltree.presets import resolve_preset
+
+    cfg = build_config(env="minikitchen-mlsh")
+    assert cfg.collect.episodes == 2400
+    assert cfg.dataset_ref() == "minikitchen/play-2400ep-s0-v0"
+    assert resolve_preset("kitchen-mkbl").overrides.get("collect") is None  # Kitchen keeps 600
