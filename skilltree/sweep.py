@@ -493,6 +493,10 @@ class TableRow:
     """Mean leaf count over seeds (None for policies without leaves)."""
     success: dict[str, float] = field(default_factory=dict)
     """Mean over seeds of each subtask's in-order success rate."""
+    out_of_order: dict[str, float] | None = None
+    """Mean over seeds of the fraction of episodes that completed each subtask before its turn
+    (`PolicyResult.out_of_order`), over the seeds that recorded it; None if none did (results
+    written before it existed)."""
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -521,11 +525,15 @@ def aggregate_table(results: Sequence[tuple[str, str, int, Mapping[str, Any]]]) 
         subtasks = list(items[0][1].get("success", {}))
         success = {t: float(np.mean([r.get("success", {}).get(t, np.nan) for _, r in items]))
                    for t in subtasks}
+        early = [r["out_of_order"] for _, r in items if r.get("out_of_order")]
+        out_of_order = {t: float(np.mean([e.get(t, 0.0) for e in early]))
+                        for t in dict.fromkeys(t for e in early for t in e)} if early else None
         table.append(TableRow(
             env=env, method=method, policy=policy, seeds=tuple(s for s, _ in items),
             acs_mean=float(means.mean()), acs_std_seeds=float(means.std()),
             acs_std_episodes=math.sqrt(max(pooled_var, 0.0)), episodes=int(counts.sum()),
             leaves=float(np.mean(leaves)) if leaves else None, success=success,
+            out_of_order=out_of_order,
         ))
     return table
 
@@ -543,7 +551,7 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
         env_rows = [r for r in rows if r.env == env]
         subtasks = list(dict.fromkeys(t for r in env_rows for t in r.success))
         head = ["Method", "Policy", "ACS (mean ± std over seeds)", "ACS std (episodes)",
-                "Leaves", "Seeds", *subtasks]
+                "Leaves", "Seeds", *subtasks, "Out of order"]
         out += [f"### {env}", "", "| " + " | ".join(head) + " |",
                 "|" + "|".join(["---"] * len(head)) + "|"]
         for r in env_rows:
@@ -552,14 +560,23 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
                 seeds += f" of {expected_seeds}"
             cells = [r.method, r.policy, f"{r.acs_mean:.2f} ± {r.acs_std_seeds:.2f}",
                      f"{r.acs_std_episodes:.2f}", _fmt_leaves(r.leaves), seeds,
-                     *[f"{r.success[t]:.2f}" if t in r.success else "-" for t in subtasks]]
+                     *[f"{r.success[t]:.2f}" if t in r.success else "-" for t in subtasks],
+                     _fmt_out_of_order(r.out_of_order)]
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     out.append("ACS = subtasks completed in the prescribed order per episode. The ± is the "
                "population std over seeds of each seed's mean over its evaluation episodes; "
                "'ACS std (episodes)' pools every episode of every seed. Leaves = mean over seeds; "
-               "subtask columns = mean over seeds of the in-order success rate.")
+               "subtask columns = mean over seeds of the in-order success rate; out of order = "
+               "mean over seeds of the fraction of episodes that completed a subtask before its "
+               "turn, nonzero ones only ('-': none; 'n/a': not recorded by these results).")
     return "\n".join(out) + "\n"
+
+
+def _fmt_out_of_order(rates: Mapping[str, float] | None) -> str:
+    if rates is None:
+        return "n/a"
+    return ", ".join(f"{t} {v:.2f}" for t, v in rates.items() if v > 0) or "-"
 
 
 # -- learning curves ----------------------------------------------------------------------------

@@ -395,3 +395,20 @@ def test_tiny_sweep_with_baselines_reuses_the_runs_it_shares(tmp_path, monkeypat
     assert cart["teacher_run_dir"] == str(run / "seed0-spirl")
     methods = {r["method"] for r in report["table"]}
     assert methods == {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"}
+
+
+def test_aggregate_table_averages_out_of_order_over_the_seeds_that_recorded_it():
+    def row(seed, early):
+        return PolicyResult("SkillTree", 1.0, 0.0, 16, {"a": 1.0, "b": 0.0}, 50.0, 10,
+                            out_of_order=early).to_dict()
+
+    results = [("env-x", "skilltree", 0, {"rows": [row(0, {"a": 0.0, "b": 1.0})]}),
+               ("env-x", "skilltree", 1, {"rows": [row(1, {"a": 0.0, "b": 0.5})]}),
+               ("env-x", "skilltree", 2, {"rows": [row(2, {})]}),  # written before the field
+               ("env-x", "spirl", 0, {"rows": [_row("SPiRL", 1.0, 0.0, 10, None, {})]})]
+    st, spirl = aggregate_table(results)
+    assert st.out_of_order == {"a": 0.0, "b": pytest.approx(0.75)}
+    assert spirl.out_of_order is None
+    md = table_markdown([st, spirl])
+    assert "| 1.00 | 0.00 | b 0.75 |" in md
+    assert md.splitlines()[5].endswith("| n/a |")  # SPiRL's row
