@@ -569,14 +569,14 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
                "'ACS std (episodes)' pools every episode of every seed. Leaves = mean over seeds; "
                "subtask columns = mean over seeds of the in-order success rate; out of order = "
                "mean over seeds of the fraction of episodes that completed a subtask before its "
-               "turn, nonzero ones only ('-': none; 'n/a': not recorded by these results).")
+               "turn, those of at least 0.005 ('-': none; 'n/a': not recorded by these results).")
     return "\n".join(out) + "\n"
 
 
 def _fmt_out_of_order(rates: Mapping[str, float] | None) -> str:
     if rates is None:
         return "n/a"
-    return ", ".join(f"{t} {v:.2f}" for t, v in rates.items() if v > 0) or "-"
+    return ", ".join(f"{t} {v:.2f}" for t, v in rates.items() if round(v, 2) > 0) or "-"
 
 
 # -- learning curves ----------------------------------------------------------------------------

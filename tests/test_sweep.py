@@ -412,3 +412,10 @@ def test_aggregate_table_averages_out_of_order_over_the_seeds_that_recorded_it()
     md = table_markdown([st, spirl])
     assert "| 1.00 | 0.00 | b 0.75 |" in md
     assert md.splitlines()[5].endswith("| n/a |")  # SPiRL's row
+
+
+def test_out_of_order_cell_hides_rates_that_round_to_zero():
+    row = PolicyResult("SkillTree", 1.0, 0.0, 16, {"a": 1.0}, 50.0, 10,
+                       out_of_order={"a": 0.004, "b": 0.006}).to_dict()
+    (st,) = aggregate_table([("env-x", "skilltree", 0, {"rows": [row]})])
+    assert table_markdown([st]).splitlines()[4].endswith("| b 0.01 |")
