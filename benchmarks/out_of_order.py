@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from skilltree.config import config_from_dict
-from skilltree.evaluate import PolicyResult, evaluate_policy
+from skilltree.evaluate import PolicyResult, evaluate_policy, format_out_of_order
 from skilltree.io import load_tensors, read_json
 from skilltree.runs import RunDir
 
@@ -68,10 +68,9 @@ def main() -> None:
         stored = {r["name"]: r["acs_mean"]
                   for r in read_json(RunDir(path).file("results.json"))["rows"]}
         for row in run_rows(path):
-            early = ", ".join(f"{t} {v:.2f}" for t, v in row.out_of_order.items() if v > 0)
             was = stored.get(row.name)
             print(f"| {path} | {row.name} | {'-' if was is None else f'{was:.2f}'} | "
-                  f"{row.acs_mean:.2f} | {early or '-'} |", flush=True)
+                  f"{row.acs_mean:.2f} | {format_out_of_order(row.out_of_order)} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ states (one seed) with the same frozen decoder, so rows differ only in how skill
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -108,6 +108,14 @@ def out_of_order_rates(episodes: Sequence[Any], tasks: Sequence[str],
             for j, t in enumerate(tasks)}
 
 
+def format_out_of_order(rates: Mapping[str, float] | None) -> str:
+    """A table cell: the rates that show as nonzero at 2 decimals, '-' if none, 'n/a' if None
+    (not recorded)."""
+    if rates is None:
+        return "n/a"
+    return ", ".join(f"{t} {v:.2f}" for t, v in rates.items() if round(v, 2) > 0) or "-"
+
+
 def results_table(rows: Sequence[PolicyResult], tasks: Sequence[str], title: str) -> str:
     """The paper's Table 1 layout (method, ACS mean +- std, leaves) plus per-subtask success."""
     head = ["Method", "ACS", "Leaves", *[f"{t}" for t in tasks], "Ep. length", "Out of order"]
@@ -115,10 +123,9 @@ def results_table(rows: Sequence[PolicyResult], tasks: Sequence[str], title: str
              "|" + "|".join(["---"] * len(head)) + "|"]
     for r in rows:
         leaves = "-" if r.leaves is None else str(r.leaves)
-        early = ", ".join(f"{t} {r.out_of_order[t]:.2f}" for t in tasks
-                          if r.out_of_order.get(t, 0.0) > 0) or "-"
         cells = [r.name, f"{r.acs_mean:.2f} ± {r.acs_std:.2f}", leaves,
-                 *[f"{r.success[t]:.2f}" for t in tasks], f"{r.length_mean:.0f}", early]
+                 *[f"{r.success[t]:.2f}" for t in tasks], f"{r.length_mean:.0f}",
+                 format_out_of_order(r.out_of_order)]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(f"ACS = subtasks completed in the prescribed order, mean ± std over "

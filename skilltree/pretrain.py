@@ -802,15 +802,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     import argparse
     import json
 
+    from skilltree.config import build_config
     from skilltree.envs.demonstrator import generate_play_episodes
     from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS
-    from skilltree.presets import resolve_preset
 
     parser = argparse.ArgumentParser(prog="python -m skilltree.pretrain")
     parser.add_argument("run_dir", type=Path)
-    preset_episodes = resolve_preset("minikitchen").overrides["collect"]["episodes"]
     parser.add_argument(
-        "--episodes", type=int, default=preset_episodes, help="play trajectories to learn from"
+        "--episodes",
+        type=int,
+        default=build_config(env="minikitchen").collect.episodes,
+        help="play trajectories to learn from (default: the preset's)",
     )
     parser.add_argument("--data-seed", type=int, default=0)
     parser.add_argument(

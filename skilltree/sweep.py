@@ -47,6 +47,7 @@ import numpy as np
 
 from skilltree.config import Config, build_config, load_override_file
 from skilltree.errors import ArtifactError, SkillTreeError
+from skilltree.evaluate import format_out_of_order
 from skilltree.io import read_json, write_json, write_text
 from skilltree.runs import RunDir, fingerprint, read_metrics
 
@@ -561,7 +562,7 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
             cells = [r.method, r.policy, f"{r.acs_mean:.2f} ± {r.acs_std_seeds:.2f}",
                      f"{r.acs_std_episodes:.2f}", _fmt_leaves(r.leaves), seeds,
                      *[f"{r.success[t]:.2f}" if t in r.success else "-" for t in subtasks],
-                     _fmt_out_of_order(r.out_of_order)]
+                     format_out_of_order(r.out_of_order)]
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     out.append("ACS = subtasks completed in the prescribed order per episode. The ± is the "
@@ -571,12 +572,6 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
                "mean over seeds of the fraction of episodes that completed a subtask before its "
                "turn, those of at least 0.005 ('-': none; 'n/a': not recorded by these results).")
     return "\n".join(out) + "\n"
-
-
-def _fmt_out_of_order(rates: Mapping[str, float] | None) -> str:
-    if rates is None:
-        return "n/a"
-    return ", ".join(f"{t} {v:.2f}" for t, v in rates.items() if round(v, 2) > 0) or "-"
 
 
 # -- learning curves ----------------------------------------------------------------------------
