@@ -20,6 +20,10 @@ data; labelling those states with the policy's choice is what closes that gap. A
 make things worse (a new split that one bad round's states pulled in), so by default the tree
 kept is the round whose own roll-outs completed the most subtasks, not simply the last.
 
+Also beyond the paper, the default split criterion is not fixed to gini: one tree is fitted
+with gini and one with entropy and the one that fits its training targets better is kept
+(`DistillConfig.criterion`), because greedy CART's first splits sometimes trap one criterion.
+
 Trees are saved as JSON of the fitted arrays and reloaded into a real `DecisionTreeClassifier`
 by setting the Cython `Tree` state from those arrays, so no artifact is ever unpickled.
 """
@@ -42,6 +46,10 @@ from skilltree.io import read_json, write_json
 
 TREE_FORMAT = "skilltree.distilled_tree"
 TREE_FORMAT_VERSION = 1
+CRITERIA = ("gini", "entropy", "log_loss")
+"""scikit-learn's split criteria for a classification tree."""
+BEST_OF = ("gini", "entropy")
+"""The criteria `criterion="best"` fits, in tie-breaking order (log_loss is entropy's alias)."""
 
 
 @dataclass(frozen=True)
@@ -52,8 +60,13 @@ class DistillConfig:
     """Roll-outs of the high-level policy to record (the paper uses ~1000 trajectories)."""
     max_depth: int = 6
     """CART depth; 6 gives at most 64 leaves, the paper's complexity budget."""
-    criterion: Literal["gini", "entropy", "log_loss"] = "gini"
-    """Split criterion of the CART (the paper uses gini)."""
+    criterion: Literal["best", "gini", "entropy", "log_loss"] = "best"
+    """Split criterion of the CART. The paper uses gini; "best" fits one tree with gini and one
+    with entropy and keeps the one that agrees more with its training targets (ties: gini), at
+    the same depth budget. Greedy CART is myopic: on some roll-out sets gini's first splits lead
+    it into a much worse tree (measured, MiniKitchen-MLSH seed 1 of sweep table1-v2: training
+    agreement 0.83 with gini, 0.99 with entropy; MKBL seed 1 the reverse, 0.96 vs 0.92). The
+    choice never looks at the held-out trajectories, so `fidelity` stays an unbiased measure."""
     labels: Literal["most_likely", "sampled"] = "most_likely"
     """Training targets: the policy's argmax skill, or the skill it actually executed (sampled,
     the authors' code). Fidelity is always measured against the most likely skill."""
@@ -89,8 +102,9 @@ class DistillConfig:
             problems.append(f"episodes must be >= 1, got {self.episodes}")
         if self.max_depth < 1:
             problems.append(f"max_depth must be >= 1, got {self.max_depth}")
-        if self.criterion not in ("gini", "entropy", "log_loss"):
-            problems.append(f"criterion must be gini, entropy or log_loss, got {self.criterion!r}")
+        if self.criterion not in ("best", *CRITERIA):
+            problems.append(
+                f"criterion must be best, gini, entropy or log_loss, got {self.criterion!r}")
         if self.labels not in ("most_likely", "sampled"):
             problems.append(f"labels must be most_likely or sampled, got {self.labels!r}")
         if not 0.0 <= self.heldout_fraction < 1.0:
@@ -584,14 +598,19 @@ def fit_distilled_tree(
         )
     targets = train.most_likely() if config.labels == "most_likely" else train.labels
 
-    est = DecisionTreeClassifier(
-        criterion=config.criterion,
-        max_depth=config.max_depth,
-        min_samples_leaf=config.min_samples_leaf,
-        random_state=config.seed,
-    )
     x_train = np.ascontiguousarray(train.states[:, used_columns].astype(np.float32))
-    est.fit(x_train, targets)
+    candidates = BEST_OF if config.criterion == "best" else (config.criterion,)
+    fits = {
+        criterion: DecisionTreeClassifier(
+            criterion=criterion,
+            max_depth=config.max_depth,
+            min_samples_leaf=config.min_samples_leaf,
+            random_state=config.seed,
+        ).fit(x_train, targets)
+        for criterion in candidates
+    }
+    agreement = {c: float(np.mean(f.predict(x_train) == targets)) for c, f in fits.items()}
+    est = fits[max(agreement, key=agreement.__getitem__)]  # max keeps the first of equals: gini
     # Fitting on a bare array leaves no names; record the caller's, as fitting a DataFrame would.
     est.feature_names_in_ = np.asarray([feature_names[i] for i in used_columns], dtype=object)
     tree = DistilledTree(est, feature_names, used_columns, skill_names)
@@ -610,6 +629,8 @@ def fit_distilled_tree(
         "train_fidelity": float(np.mean(train_pred == train.most_likely())),
         "n_leaves": tree.n_leaves,
         "depth": tree.depth,
+        "criterion": est.criterion,
+        "criterion_train_agreement": agreement,
         "constant_features": dropped,
         "used_features": tree.used_feature_names,
         "labels": config.labels,

@@ -223,6 +223,34 @@ def test_fit_respects_depth_and_is_deterministic():
     )
 
 
+@pytest.mark.parametrize("seed", [0, 1])  # gini fits seed 0's data better, entropy seed 1's
+def test_best_criterion_keeps_the_tree_that_fits_its_training_targets_better(seed):
+    data = _random_dataset(seed=seed, n_traj=80)
+    single = {c: fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(
+        dc_threshold=None, max_depth=2, criterion=c)) for c in ("gini", "entropy")}
+    agreement = {c: r["train_agreement"] for c, (_, r) in single.items()}
+    assert agreement["gini"] != agreement["entropy"]
+    winner = max(agreement, key=agreement.__getitem__)
+    tree, report = fit_distilled_tree(data, NAMES6, SKILLS4,
+                                      DistillConfig(dc_threshold=None, max_depth=2))
+    assert report["criterion"] == winner == tree.estimator.criterion
+    assert report["criterion_train_agreement"] == agreement
+    assert report["train_agreement"] == agreement[winner]
+    assert tree.to_json() == single[winner][0].to_json()
+    assert report["fidelity"] == single[winner][1]["fidelity"]
+    assert single["gini"][1]["criterion_train_agreement"] == {"gini": agreement["gini"]}
+
+
+def test_best_criterion_breaks_a_tie_toward_gini():
+    states = [np.array([[0.1], [0.9]]), np.array([[0.2], [0.8]]), np.array([[0.3], [0.7]])]
+    labels = [np.array([0, 1])] * 3
+    data = HighLevelDataset.from_trajectories(states, labels, [3, 3, 3])
+    _, report = fit_distilled_tree(data, ["x"], ["a", "b"],
+                                   DistillConfig(dc_threshold=None, heldout_fraction=0.0))
+    assert report["criterion_train_agreement"] == {"gini": 1.0, "entropy": 1.0}
+    assert report["criterion"] == "gini"
+
+
 def test_predict_takes_full_states_and_selects_used_columns():
     data = _random_dataset()
     tree, _ = fit_distilled_tree(data, NAMES6, SKILLS4, DistillConfig(dc_threshold=None))
