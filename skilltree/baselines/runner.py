@@ -33,6 +33,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -54,7 +55,7 @@ from skilltree.baselines.spirl import (
     spirl_train_config,
 )
 from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, VQSpirlConfig, fit_mlp_prior
-from skilltree.errors import SkillTreeError
+from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
 from skilltree.io import load_tensors, read_json, save_tensors, write_json, write_text
 from skilltree.rl.loop import evaluate_modes, log_eval, train_online
@@ -199,6 +200,49 @@ def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
         torch.set_num_threads(threads)
 
 
+def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
+    """Re-run the final evaluation of the finished baseline run directory `path`, writing
+    nothing: its rows as `run_baseline` computed them (on the same machine, equal), plus what
+    later code adds to a `PolicyResult` (e.g. `out_of_order` for runs written before it).
+
+    The run's own config.json and baseline.json say what to rebuild; the SkillTree run (VQ-SPiRL's
+    skills) and the SPiRL teacher (CART) are found where that config puts them.
+    """
+    from skilltree.config import config_from_dict
+
+    run_dir = RunDir(Path(path))
+    for needed in ("config.json", "baseline.json"):
+        if not run_dir.file(needed).exists():
+            raise ArtifactError(f"{run_dir.file(needed)}: not found; is {path} a baseline run "
+                                "directory?")
+    meta = read_json(run_dir.file("baseline.json"))
+    name = str(meta.get("method"))
+    if name not in BASELINES:
+        raise ArtifactError(f"{run_dir.file('baseline.json')}: field 'method' is {name!r}; "
+                            f"valid: {', '.join(BASELINES)}")
+    cfg = config_from_dict(read_json(run_dir.file("config.json")))
+    base = replace(cfg, run_name=Path(meta["skilltree_run_dir"]).name)
+    run = _Run(cfg, base, cfg.baselines, name, run_dir)
+    last = "cart" if name == "cart" else "train"
+    if not run_dir.done_marker(last).exists():
+        raise ArtifactError(f"{run_dir.path}: the {name} baseline has not finished its '{last}' "
+                            "stage; nothing to evaluate")
+    if name == "spirl":
+        policies = _spirl_policies(run, SpirlSkillModel.load(_spirl_paths(run_dir)[0]))
+    elif name == "vq-spirl":
+        from skilltree.models.skill_model import SkillModel
+        from skilltree.pretrain import FINAL_MODEL_NAME
+
+        source = RunDir(read_json(run_dir.file("prior.json"))["skills_from"])
+        policies = _vq_spirl_policies(
+            run, SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval())
+    elif name == "bc-sac":
+        policies = _bc_sac_policies(run)
+    else:
+        policies = _cart_policies(run)
+    return _evaluation_rows(run, policies)
+
+
 # -- shared steps ----------------------------------------------------------------------------------
 def _dataset(run: _Run):
     """Make sure the play data exists (the pipeline's collect stage), then read it."""
@@ -215,22 +259,31 @@ def _dataset(run: _Run):
                              "root") from None
 
 
-def _evaluate(run: _Run, policies: list[tuple[str, Callable[[int], tuple[Selector, torch.Tensor]],
-                                              Callable, int, int | None]]) -> dict[str, Any]:
-    """The final table, as `skilltree evaluate` computes it: same env, start states, episodes.
+EvalPolicy = tuple[str, Callable[[int], tuple[Selector, torch.Tensor]], Callable, int, int | None]
+"""(name, make_selector(num_envs) -> (select, codebook), decode, horizon, leaves): one row of a
+baseline's final table."""
 
-    Each policy is (name, make_selector(num_envs) -> (select, codebook), decode, horizon, leaves).
-    """
-    started = time.perf_counter()
+
+def _evaluation_rows(run: _Run, policies: list[EvalPolicy]) -> list[PolicyResult]:
+    """The final table's rows, as `skilltree evaluate` computes them: same env, start states,
+    episodes."""
     cfg, ecfg = run.cfg, run.cfg.evaluate
     seed = cfg.seed + ecfg.seed_offset
     env = run.env(ecfg.num_envs, seed)
-    tasks = cfg.preset.tasks
     rows: list[PolicyResult] = []
     for name, make_selector, decode, horizon, leaves in policies:
         select, codebook = make_selector(env.num_envs)
-        rows.append(evaluate_policy(name, select, env, decode, codebook, tasks, ecfg.episodes,
-                                    seed, horizon, leaves))
+        rows.append(evaluate_policy(name, select, env, decode, codebook, cfg.preset.tasks,
+                                    ecfg.episodes, seed, horizon, leaves))
+    return rows
+
+
+def _evaluate(run: _Run, policies: list[EvalPolicy]) -> dict[str, Any]:
+    """Evaluate `policies`, write results.json and results.md and mark the stage."""
+    started = time.perf_counter()
+    cfg, ecfg = run.cfg, run.cfg.evaluate
+    tasks = cfg.preset.tasks
+    rows = _evaluation_rows(run, policies)
     title = f"{TITLES[run.name]}: {cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
     results = {"method": run.name, "env": cfg.preset.env_id, "tasks": list(tasks),
                "seed": cfg.seed, "dataset_id": cfg.dataset_ref(), "episodes": ecfg.episodes,
@@ -291,17 +344,21 @@ def _run_spirl(run: _Run) -> dict[str, Any]:
         save_policy(policy_path, agent.policy, scfg.action_range)
         write_json(run.run_dir.file("train.json"), reports["train"])
         run.mark("train", started)
-    policy, scale, _ = load_policy(policy_path)
+    reports["evaluate"] = _evaluate(run, _spirl_policies(run, model))
+    return reports
+
+
+def _spirl_policies(run: _Run, model: SpirlSkillModel) -> list[EvalPolicy]:
+    policy, scale, _ = load_policy(_spirl_paths(run.run_dir)[1])
     seed = run.cfg.seed + run.cfg.evaluate.seed_offset
     h = model.config.horizon
-    reports["evaluate"] = _evaluate(run, [
+    return [
         ("SPiRL", _gaussian_selector(policy, model.normalize_obs, scale, "sample", seed),
          model.decode, h, None),
         ("SPiRL (deterministic)",
          _gaussian_selector(policy, model.normalize_obs, scale, "deterministic", seed),
          model.decode, h, None),
-    ])
-    return reports
+    ]
 
 
 # -- vq-spirl ------------------------------------------------------------------------------------
@@ -321,14 +378,17 @@ def _vq_skill_model(run: _Run) -> tuple[Any, str]:
     return SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval(), str(source.path)
 
 
+def _vq_spirl_paths(run_dir: RunDir) -> tuple[Any, Any, Any]:
+    ck = run_dir.checkpoints
+    return ck / "vq_spirl_prior", ck / "vq_spirl_policy", ck / "vq_spirl_codebook.safetensors"
+
+
 def _run_vq_spirl(run: _Run) -> dict[str, Any]:
     reports: dict[str, Any] = {}
     data = _dataset(run)
     model, source = _vq_skill_model(run)
     reports["skills_from"] = source
-    ck = run.run_dir.checkpoints
-    prior_path, policy_path, codebook_path = (ck / "vq_spirl_prior", ck / "vq_spirl_policy",
-                                              ck / "vq_spirl_codebook.safetensors")
+    prior_path, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
     vcfg = run.bcfg.vq_spirl
     if not run.done("prior"):
         started = time.perf_counter()
@@ -354,32 +414,40 @@ def _run_vq_spirl(run: _Run) -> dict[str, Any]:
         save_tensors(codebook_path, {"codebook": agent.codebook.detach()})
         write_json(run.run_dir.file("train.json"), {**reports["train"], "skills_from": source})
         run.mark("train", started)
-    policy = MLPSkillPrior.load(policy_path)
+    reports["evaluate"] = _evaluate(run, _vq_spirl_policies(run, model))
+    return reports
+
+
+def _vq_spirl_policies(run: _Run, model: Any) -> list[EvalPolicy]:
+    from skilltree.rl.rollout import tree_selector
+
+    prior_path, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
+    prior, policy = MLPSkillPrior.load(prior_path), MLPSkillPrior.load(policy_path)
     codebook = load_tensors(codebook_path)["codebook"]
     seed = run.cfg.seed + run.cfg.evaluate.seed_offset
     h = model.config.horizon
 
     def discrete(net: MLPSkillPrior, routing: str, cb: torch.Tensor):
-        from skilltree.rl.rollout import tree_selector
-
         return lambda n: (tree_selector(net, model.normalize_obs, routing,
                                         np.random.default_rng(seed)), cb)
 
-    reports["evaluate"] = _evaluate(run, [
+    return [
         ("VQ-SPiRL prior (reference)", discrete(prior, "sample", model.codebook.detach()),
          model.decode, h, None),
         ("VQ-SPiRL", discrete(policy, "sample", codebook), model.decode, h, None),
         ("VQ-SPiRL (greedy)", discrete(policy, "argmax", codebook), model.decode, h, None),
-    ])
-    return reports
+    ]
 
 
 # -- bc-sac --------------------------------------------------------------------------------------
+def _bc_sac_paths(run_dir: RunDir) -> tuple[Any, Any]:
+    return run_dir.checkpoints / "bc_policy", run_dir.checkpoints / "bc_sac_policy"
+
+
 def _run_bc_sac(run: _Run) -> dict[str, Any]:
     reports: dict[str, Any] = {}
     data = _dataset(run)
-    ck = run.run_dir.checkpoints
-    bc_path, policy_path = ck / "bc_policy", ck / "bc_sac_policy"
+    bc_path, policy_path = _bc_sac_paths(run.run_dir)
     bcfg = run.bcfg.bc_sac
     if not run.done("bc"):
         started = time.perf_counter()
@@ -404,18 +472,25 @@ def _run_bc_sac(run: _Run) -> dict[str, Any]:
         save_policy(policy_path, agent.policy, 1.0, normalizer)
         write_json(run.run_dir.file("train.json"), reports["train"])
         run.mark("train", started)
+    reports["evaluate"] = _evaluate(run, _bc_sac_policies(run))
+    return reports
+
+
+def _bc_sac_policies(run: _Run) -> list[EvalPolicy]:
+    bc_path, policy_path = _bc_sac_paths(run.run_dir)
+    bc_policy, _, bc_normalizer = load_policy(bc_path)
     policy, _, normalizer = load_policy(policy_path)
     seed = run.cfg.seed + run.cfg.evaluate.seed_offset
-    reports["evaluate"] = _evaluate(run, [
-        ("BC (before SAC)", _gaussian_selector(bc_policy, normalizer, 1.0, "deterministic", seed),
+    return [
+        ("BC (before SAC)",
+         _gaussian_selector(bc_policy, bc_normalizer, 1.0, "deterministic", seed),
          identity_decode, 1, None),
         ("BC+SAC", _gaussian_selector(policy, normalizer, 1.0, "sample", seed),
          identity_decode, 1, None),
         ("BC+SAC (deterministic)",
          _gaussian_selector(policy, normalizer, 1.0, "deterministic", seed), identity_decode, 1,
          None),
-    ])
-    return reports
+    ]
 
 
 # -- cart ----------------------------------------------------------------------------------------
@@ -457,10 +532,13 @@ def _run_cart(run: _Run) -> dict[str, Any]:
         write_json(run.run_dir.file("cart.json"), report)
         reports["cart"] = report
         run.mark("cart", started)
-    cart = CartPolicy.load(cart_path)
-    reports["evaluate"] = _evaluate(run, [("CART", _CartLearner(cart).make_selector,
-                                           identity_decode, 1, cart.n_leaves)])
+    reports["evaluate"] = _evaluate(run, _cart_policies(run))
     return reports
+
+
+def _cart_policies(run: _Run) -> list[EvalPolicy]:
+    cart = CartPolicy.load(run.run_dir.checkpoints / "cart.json")
+    return [("CART", _CartLearner(cart).make_selector, identity_decode, 1, cart.n_leaves)]
 
 
 class _CartLearner:

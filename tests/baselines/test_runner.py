@@ -6,6 +6,7 @@ spirl, vq-spirl, bc-sac, cart) is shared by the tests below.
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -13,13 +14,13 @@ import pytest
 import torch
 
 from skilltree import pipeline
-from skilltree.baselines import BASELINES, baseline_run_name, run_baseline
+from skilltree.baselines import BASELINES, baseline_run_name, evaluate_baseline_run, run_baseline
 from skilltree.baselines.bc_sac import identity_decode
 from skilltree.baselines.cart import CartPolicy
 from skilltree.baselines.spirl import ContinuousSelector
 from skilltree.config import build_config
-from skilltree.errors import SkillTreeError
-from skilltree.io import read_json
+from skilltree.errors import ArtifactError, SkillTreeError
+from skilltree.io import read_json, write_json
 from skilltree.rl.rollout import run_episodes
 from skilltree.runs import RunDir, metric_series
 
@@ -82,6 +83,36 @@ def test_results_json_rows_and_markdown(runs, name) -> None:
     assert all(f"| {r} |" in table for r in ROWS[name])
     for f in ("config.json", "baseline.json", "metrics.csv", "evaluate.done.json"):
         assert run_dir.file(f).exists(), f
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_evaluate_baseline_run_recomputes_the_stored_rows_and_writes_nothing(runs, name) -> None:
+    cfg, _, _ = runs
+    run_dir = _dir(cfg, name)
+
+    def snapshot():
+        return {p: p.stat().st_mtime_ns for p in run_dir.path.rglob("*")}
+
+    before = snapshot()
+    rows = evaluate_baseline_run(run_dir.path)
+    assert [r.to_dict() for r in rows] == read_json(run_dir.file("results.json"))["rows"]
+    assert snapshot() == before
+
+
+def test_evaluate_baseline_run_names_what_is_wrong(runs, tmp_path) -> None:
+    cfg, _, _ = runs
+    with pytest.raises(ArtifactError, match=r"baseline\.json: not found"):
+        evaluate_baseline_run(cfg.run_dir_path)  # the SkillTree run, not a baseline's
+    fake = tmp_path / "fake"
+    shutil.copytree(_dir(cfg, "spirl").path, fake)
+    meta = read_json(fake / "baseline.json")
+    write_json(fake / "baseline.json", {**meta, "method": "dqn"})
+    with pytest.raises(ArtifactError, match=r"baseline\.json: field 'method' is 'dqn'"):
+        evaluate_baseline_run(fake)
+    write_json(fake / "baseline.json", meta)
+    (fake / "train.done.json").unlink()
+    with pytest.raises(ArtifactError, match="has not finished its 'train' stage"):
+        evaluate_baseline_run(fake)
 
 
 @pytest.mark.parametrize("name", ["spirl", "vq-spirl", "bc-sac"])
