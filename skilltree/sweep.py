@@ -486,6 +486,8 @@ class TableRow:
     """Mean over seeds of each seed's mean ACS over its evaluation episodes."""
     acs_std_seeds: float
     """Population std (ddof=0) over seeds of the per-seed mean ACS: the paper's +- spread."""
+    acs_per_seed: tuple[float, ...]
+    """Each seed's mean ACS, in the order of `seeds` (a mean hides whether one seed failed)."""
     acs_std_episodes: float
     """Std of ACS over all episodes of all seeds pooled (from each seed's mean, std, count)."""
     episodes: int
@@ -502,6 +504,7 @@ class TableRow:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["seeds"] = list(self.seeds)
+        d["acs_per_seed"] = list(self.acs_per_seed)
         return d
 
 
@@ -532,6 +535,7 @@ def aggregate_table(results: Sequence[tuple[str, str, int, Mapping[str, Any]]]) 
         table.append(TableRow(
             env=env, method=method, policy=policy, seeds=tuple(s for s, _ in items),
             acs_mean=float(means.mean()), acs_std_seeds=float(means.std()),
+            acs_per_seed=tuple(float(m) for m in means),
             acs_std_episodes=math.sqrt(max(pooled_var, 0.0)), episodes=int(counts.sum()),
             leaves=float(np.mean(leaves)) if leaves else None, success=success,
             out_of_order=out_of_order,
@@ -551,7 +555,7 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
     for env in dict.fromkeys(r.env for r in rows):
         env_rows = [r for r in rows if r.env == env]
         subtasks = list(dict.fromkeys(t for r in env_rows for t in r.success))
-        head = ["Method", "Policy", "ACS (mean ± std over seeds)", "ACS std (episodes)",
+        head = ["Method", "Policy", "ACS (mean ± std over seeds)", "per seed", "ACS std (episodes)",
                 "Leaves", "Seeds", *subtasks, "Out of order"]
         out += [f"### {env}", "", "| " + " | ".join(head) + " |",
                 "|" + "|".join(["---"] * len(head)) + "|"]
@@ -560,17 +564,19 @@ def table_markdown(rows: Sequence[TableRow], expected_seeds: int | None = None) 
             if expected_seeds is not None and len(r.seeds) != expected_seeds:
                 seeds += f" of {expected_seeds}"
             cells = [r.method, r.policy, f"{r.acs_mean:.2f} ± {r.acs_std_seeds:.2f}",
-                     f"{r.acs_std_episodes:.2f}", _fmt_leaves(r.leaves), seeds,
+                     ", ".join(f"{a:.2f}" for a in r.acs_per_seed), f"{r.acs_std_episodes:.2f}",
+                     _fmt_leaves(r.leaves), seeds,
                      *[f"{r.success[t]:.2f}" if t in r.success else "-" for t in subtasks],
                      format_out_of_order(r.out_of_order)]
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     out.append("ACS = subtasks completed in the prescribed order per episode. The ± is the "
-               "population std over seeds of each seed's mean over its evaluation episodes; "
-               "'ACS std (episodes)' pools every episode of every seed. Leaves = mean over seeds; "
-               "subtask columns = mean over seeds of the in-order success rate; out of order = "
-               "mean over seeds of the fraction of episodes that completed a subtask before its "
-               "turn, those of at least 0.005 ('-': none; 'n/a': not recorded by these results).")
+               "population std over seeds of each seed's mean over its evaluation episodes "
+               "('per seed' lists those means in seed order); 'ACS std (episodes)' pools every "
+               "episode of every seed. Leaves = mean over seeds; subtask columns = mean over "
+               "seeds of the in-order success rate; out of order = mean over seeds of the "
+               "fraction of episodes that completed a subtask before its turn, those of at least "
+               "0.005 ('-': none; 'n/a': not recorded by these results).")
     return "\n".join(out) + "\n"
 
 

@@ -281,9 +281,12 @@ def test_aggregate_table_matches_hand_computed_means_and_stds():
     assert spirl.leaves is None and spirl.acs_std_seeds == 0.0
 
     md = table_markdown(table, expected_seeds=3)
-    assert "| skilltree | SkillTree | 3.00 ± 0.82 | 1.15 | 16 | 3 | 0.60 |" in md
-    assert "| skilltree | SkillTree DC+D | 2.50 ± 0.50 | 0.50 | 62 | 2 of 3 | 1.00 |" in md
-    assert "| spirl | SPiRL | 1.00 ± 0.00 | 0.00 | - | 1 of 3 | - |" in md
+    assert st.acs_per_seed == pytest.approx((2.0, 3.0, 4.0))
+    assert dcd.acs_per_seed == pytest.approx((3.0, 2.0))
+    assert "| skilltree | SkillTree | 3.00 ± 0.82 | 2.00, 3.00, 4.00 | 1.15 | 16 | 3 | 0.60 |" in md
+    assert ("| skilltree | SkillTree DC+D | 2.50 ± 0.50 | 3.00, 2.00 | 0.50 | 62 | 2 of 3 | 1.00 |"
+            in md)
+    assert "| spirl | SPiRL | 1.00 ± 0.00 | 1.00 | 0.00 | - | 1 of 3 | - |" in md
 
 
 def test_summarize_curves_interpolates_onto_the_shared_step_range():
