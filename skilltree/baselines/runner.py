@@ -227,19 +227,7 @@ def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
     if not run_dir.done_marker(last).exists():
         raise ArtifactError(f"{run_dir.path}: the {name} baseline has not finished its '{last}' "
                             "stage; nothing to evaluate")
-    if name == "spirl":
-        policies = _spirl_policies(run, SpirlSkillModel.load(_spirl_paths(run_dir)[0]))
-    elif name == "vq-spirl":
-        from skilltree.models.skill_model import SkillModel
-        from skilltree.pretrain import FINAL_MODEL_NAME
-
-        source = RunDir(read_json(run_dir.file("prior.json"))["skills_from"])
-        policies = _vq_spirl_policies(
-            run, SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval())
-    elif name == "bc-sac":
-        policies = _bc_sac_policies(run)
-    else:
-        policies = _cart_policies(run)
+    policies = _POLICIES_OF_FINISHED_RUN[name](run)
     return _evaluation_rows(run, policies)
 
 
@@ -558,3 +546,26 @@ class _CartLearner:
     def selector(self, mode: str, num_envs: int, rng: np.random.Generator
                  ) -> tuple[Selector, torch.Tensor]:
         return self.make_selector(num_envs)
+
+
+# -- re-evaluating a finished run -----------------------------------------------------------------
+def _finished_spirl_policies(run: _Run) -> list[EvalPolicy]:
+    return _spirl_policies(run, SpirlSkillModel.load(_spirl_paths(run.run_dir)[0]))
+
+
+def _finished_vq_spirl_policies(run: _Run) -> list[EvalPolicy]:
+    from skilltree.models.skill_model import SkillModel
+    from skilltree.pretrain import FINAL_MODEL_NAME
+
+    source = RunDir(read_json(run.run_dir.file("prior.json"))["skills_from"])
+    return _vq_spirl_policies(run, SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval())
+
+
+# What `evaluate_baseline_run` rebuilds for each method: the runner's own row builders, fed the
+# models a finished run left on disk (SPiRL's and VQ-SPiRL's skill models are not in the builder).
+_POLICIES_OF_FINISHED_RUN: dict[str, Callable[[_Run], list[EvalPolicy]]] = {
+    "spirl": _finished_spirl_policies,
+    "vq-spirl": _finished_vq_spirl_policies,
+    "bc-sac": _bc_sac_policies,
+    "cart": _cart_policies,
+}
