@@ -26,7 +26,7 @@ import torch
 
 from skilltree.config import build_config
 from skilltree.envs.kitchen import BatchedKitchenEnv
-from skilltree.models.skill_model import SkillModel
+from skilltree.models.skill_model import SkillModel, SkillModelConfig
 from skilltree.rl.sac import train
 from skilltree.runs import RunDir, read_metrics
 
@@ -55,7 +55,8 @@ def main() -> None:
     raw_sps = steps / (time.perf_counter() - t0)
 
     torch.manual_seed(0)
-    model_cfg = cfg.pretrain.model_config(env.obs_dim, env.act_dim, env.feature_names)
+    model_cfg = SkillModelConfig.from_pretrain(cfg.pretrain, env.obs_dim, env.act_dim,
+                                             env.feature_names)
     model = SkillModel(model_cfg).eval()
     model.set_normalization(np.zeros((2, env.obs_dim), np.float32) + np.array([[0.0], [1.0]]))
     tcfg = replace(cfg.train, total_env_steps=args.env_steps, num_envs=args.num_envs,

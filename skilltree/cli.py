@@ -9,15 +9,21 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from pathlib import Path
 
-from rich.console import Console
-
-from skilltree.errors import SkillTreeError
-
-# OpenMP threads that spin while waiting thrash when the other core is busy (measured 843 vs 80
-# ms per pretrain step with two threads); passive waiting must be set before torch loads.
+# OpenMP threads that spin while waiting thrash when the other core is busy; passive waiting
+# must be set before torch loads (docs/design.md, "Threads").
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import tyro  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from skilltree.baselines.runner import run_baseline  # noqa: E402
+from skilltree.config import Config, build_config, load_override_file  # noqa: E402
+from skilltree.errors import SkillTreeError  # noqa: E402
+from skilltree.pipeline import run_all, run_stage  # noqa: E402
+from skilltree.sweep import SweepConfig, run_sweep  # noqa: E402
 
 console = Console(stderr=True)
 
@@ -69,12 +75,8 @@ def _prescan(args: Sequence[str], flag: str) -> str | None:
     return value
 
 
-def parse_config(command: str, args: Sequence[str]):
+def parse_config(command: str, args: Sequence[str]) -> Config:
     """Build the layered Config for `command` from preset, budget, override file and flags."""
-    import tyro
-
-    from skilltree.config import Config, build_config, load_override_file
-
     file_overrides = {}
     cfg_file = _prescan(args, "--config")
     if cfg_file is not None:
@@ -93,17 +95,33 @@ def parse_config(command: str, args: Sequence[str]):
     )
 
 
-def _handler(command: str) -> Callable:
-    from skilltree import pipeline
+def _run_baseline(cfg: Config) -> None:
+    """`skilltree baseline NAME` / `skilltree run --method NAME`: one baseline, then its table."""
+    if cfg.method == "skilltree":
+        raise SkillTreeError("skilltree baseline: name a baseline (spirl, vq-spirl, bc-sac, "
+                             "cart); `skilltree run` trains SkillTree itself")
+    out = run_baseline(cfg, cfg.method)
+    run_dir = Path(out["run_dir"])
+    if out.get("skipped"):
+        console.print(f"[bold]{cfg.method}[/bold]: already done in {run_dir}, skipped")
+    results_md = run_dir / "results.md"
+    if results_md.exists():
+        console.rule("results")
+        console.print(results_md.read_text())
+    console.print(f"run directory: {run_dir}")
 
-    return getattr(pipeline, f"run_{command}")
+
+def _dispatch(command: str, cfg: Config) -> None:
+    """Run `command` for one configuration: a stage, every stage, or a baseline."""
+    if command == "baseline" or (command == "run" and cfg.method != "skilltree"):
+        _run_baseline(cfg)
+    elif command == "run":
+        run_all(cfg)
+    else:
+        run_stage(cfg, command)
 
 
 def _sweep(args: Sequence[str]) -> int:
-    import tyro
-
-    from skilltree.sweep import SweepConfig, run_sweep
-
     try:
         sweep = tyro.cli(SweepConfig, args=list(args), prog="skilltree sweep",
                          description=COMMANDS["sweep"])
@@ -138,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
     try:
         config = parse_config(command, rest)
-        _handler(command)(config)
+        _dispatch(command, config)
     except SkillTreeError as exc:
         console.print(f"error: {exc}", markup=False, soft_wrap=True)
         return 1

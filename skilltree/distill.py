@@ -34,93 +34,19 @@ import inspect
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import sklearn
 from sklearn.tree import DecisionTreeClassifier
 from sklearn.tree._tree import NODE_DTYPE, Tree
 
+from skilltree.config.distill import BEST_OF, DistillConfig
 from skilltree.errors import ArtifactError, DatasetError, SkillTreeError
 from skilltree.io import read_json, write_json
 
 TREE_FORMAT = "skilltree.distilled_tree"
 TREE_FORMAT_VERSION = 1
-CRITERIA = ("gini", "entropy", "log_loss")
-"""scikit-learn's split criteria for a classification tree."""
-BEST_OF = ("gini", "entropy")
-"""The criteria `criterion="best"` fits, in tie-breaking order (log_loss is entropy's alias)."""
-
-
-@dataclass(frozen=True)
-class DistillConfig:
-    """Stage 3 settings: what to roll out, how to clean it, and the CART to fit."""
-
-    episodes: int = 1000
-    """Roll-outs of the high-level policy to record (the paper uses ~1000 trajectories)."""
-    max_depth: int = 6
-    """CART depth; 6 gives at most 64 leaves, the paper's complexity budget."""
-    criterion: Literal["best", "gini", "entropy", "log_loss"] = "best"
-    """Split criterion of the CART. The paper uses gini; "best" fits one tree with gini and one
-    with entropy and keeps the one that agrees more with its training targets (ties: gini), at
-    the same depth budget. Greedy CART is myopic: on some roll-out sets gini's first splits lead
-    it into a much worse tree (measured, MiniKitchen-MLSH seed 1 of sweep table1-v2: training
-    agreement 0.83 with gini, 0.99 with entropy; MKBL seed 1 the reverse, 0.96 vs 0.92). The
-    choice never looks at the held-out trajectories, so `fidelity` stays an unbiased measure."""
-    labels: Literal["most_likely", "sampled"] = "most_likely"
-    """Training targets: the policy's argmax skill, or the skill it actually executed (sampled,
-    the authors' code). Fidelity is always measured against the most likely skill."""
-    dc_threshold: int | None = 2
-    """Data cleaning: keep trajectories that completed MORE than this many subtasks (2 for Kitchen
-    and CALVIN, 1 for Office). None keeps every trajectory (the paper's "SkillTree D")."""
-    dc_min_fraction: float = 0.1
-    """Data cleaning never fits on fewer than this fraction of the roll-outs: when fewer pass
-    `dc_threshold`, the pipeline lowers the threshold one subtask at a time until enough do
-    (`effective_dc_threshold`). Without it, a policy that completes 3 subtasks once in 300
-    roll-outs would give a DC+D tree fitted on that single episode. 0 = only when none pass."""
-    heldout_fraction: float = 0.2
-    """Fraction of (cleaned) TRAJECTORIES held out to measure fidelity; their states never reach
-    the fit, so the number says how well the tree imitates the policy on unseen episodes."""
-    min_samples_leaf: int = 1
-    """Smallest number of training states in a leaf (sklearn's `min_samples_leaf`)."""
-    dagger_rounds: int = 4
-    """Rounds of DAgger for the "DC+D+DAgger" tree: roll out the current CART, label the states
-    it visits with the policy, add them to the training set, refit. 0 fits only the paper's D
-    and DC+D trees."""
-    dagger_episodes: int = 200
-    """CART roll-outs per DAgger round."""
-    dagger_select: bool = True
-    """Keep the DAgger tree (the start tree included) whose own `dagger_episodes` roll-outs
-    completed the most subtasks on average (ties: the later). The last refit gets one extra
-    batch of roll-outs to compete, whose states are not added. False keeps the last refit."""
-    seed: int = 0
-    """Seeds the held-out split and the CART's tie-breaking (`random_state`)."""
-
-    def __post_init__(self) -> None:
-        problems = []
-        if self.episodes < 1:
-            problems.append(f"episodes must be >= 1, got {self.episodes}")
-        if self.max_depth < 1:
-            problems.append(f"max_depth must be >= 1, got {self.max_depth}")
-        if self.criterion not in ("best", *CRITERIA):
-            problems.append(
-                f"criterion must be best, gini, entropy or log_loss, got {self.criterion!r}")
-        if self.labels not in ("most_likely", "sampled"):
-            problems.append(f"labels must be most_likely or sampled, got {self.labels!r}")
-        if not 0.0 <= self.heldout_fraction < 1.0:
-            problems.append(f"heldout_fraction must be in [0, 1), got {self.heldout_fraction}")
-        if not 0.0 <= self.dc_min_fraction <= 1.0:
-            problems.append(f"dc_min_fraction must be in [0, 1], got {self.dc_min_fraction}")
-        if self.min_samples_leaf < 1:
-            problems.append(f"min_samples_leaf must be >= 1, got {self.min_samples_leaf}")
-        if self.dagger_rounds < 0:
-            problems.append(f"dagger_rounds must be >= 0, got {self.dagger_rounds}")
-        if self.dagger_episodes < 1:
-            problems.append(f"dagger_episodes must be >= 1, got {self.dagger_episodes}")
-        if problems:
-            raise SkillTreeError("DistillConfig: " + "; ".join(problems))
-
-
 @dataclass(frozen=True)
 class HighLevelDataset:
     """(state, skill) records of high-level steps, grouped into trajectories.

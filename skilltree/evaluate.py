@@ -24,18 +24,6 @@ import torch
 from skilltree.rl.rollout import Selector, run_episodes
 
 
-@dataclass
-class EvaluateConfig:
-    """How policies are evaluated."""
-
-    episodes: int = 100
-    """Episodes per policy (the paper's Table 1 averages over episodes and seeds)."""
-    num_envs: int = 20
-    """Episodes run side by side in the batched environment."""
-    seed_offset: int = 10_000
-    """Evaluation start states use seed + this offset, so they differ from training episodes."""
-
-
 @dataclass(frozen=True)
 class PolicyResult:
     """One row of the results table."""

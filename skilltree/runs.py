@@ -18,36 +18,14 @@ a stale one produced under another configuration.
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, is_dataclass
 from pathlib import Path
 from typing import Any
 
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
-
-EXECUTION_FIELDS = ("num_threads", "workers")
-"""Config fields that change how fast a stage runs, not what it produces: left out of every
-fingerprint. The play data does not depend on how many processes generate it, nor results on
-torch's thread count (measured: bitwise the same parameters after 200 SAC updates with 1 and 2
-threads on the dev box), so e.g. a sweep's 1-thread cells reuse a 2-thread run's stages."""
-
-
-def result_fields(section: Any) -> dict[str, Any]:
-    """A config dataclass as a dict, without its `EXECUTION_FIELDS`."""
-    return {k: v for k, v in asdict(section).items() if k not in EXECUTION_FIELDS}
-
-
-def fingerprint(obj: Any) -> str:
-    """A short stable hash of a dataclass or JSON-like object, used to tie artifacts to configs."""
-    if is_dataclass(obj) and not isinstance(obj, type):
-        obj = asdict(obj)
-    blob = json.dumps(obj, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]
 
 
 class RunDir:

@@ -22,7 +22,7 @@ std over seeds, the pooled std over all episodes, leaves) and ``learning_curves.
 A *method* is a function ``run(cfg: Config) -> None`` that fills its cell's run directory
 (``cfg.run_dir_path`` plus the method's `MethodSpec.suffix`) with a
 ``results.json`` in the pipeline's format (``rows`` of ``PolicyResult.to_dict()``) and logs its
-evaluation ACS to ``metrics.csv``. SkillTree is ``pipeline.run_run``; the baselines call
+evaluation ACS to ``metrics.csv``. SkillTree is ``pipeline.run_all``; the baselines call
 ``skilltree.baselines.runner.run_baseline``; `register_method` adds others.
 """
 
@@ -44,12 +44,17 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import torch
 
-from skilltree.config import Config, build_config, load_override_file
+from skilltree.baselines.runner import run_baseline
+from skilltree.collect import collect
+from skilltree.config import Config, build_config, deep_merge, load_override_file
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import format_out_of_order
+from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.io import read_json, write_json, write_text
-from skilltree.runs import RunDir, fingerprint, read_metrics
+from skilltree.pipeline import run_all
+from skilltree.runs import RunDir, read_metrics
 
 DONE_STAGE = "sweep"
 """A finished cell is marked by `RunDir.mark_done("sweep", fingerprint)`: `sweep.done.json`."""
@@ -146,26 +151,20 @@ def prepare_dataset(cfg: Config) -> None:
     """Generate the preset's play dataset once, so parallel cells never write it concurrently."""
     if cfg.dataset is not None:
         return
-    from skilltree.collect import collect
-
     collect(cfg.collect, cfg.preset.family, progress=False)
 
 
 def _run_skilltree(cfg: Config) -> None:
-    from skilltree.pipeline import run_run
-
-    run_run(cfg)
+    run_all(cfg)
 
 
 @dataclass(frozen=True)
 class _BaselineRun:
-    """A picklable callable running one baseline by name (the baselines module loads lazily)."""
+    """A picklable callable running one baseline by name."""
 
     name: str
 
     def __call__(self, cfg: Config) -> None:
-        from skilltree.baselines.runner import run_baseline
-
         run_baseline(cfg, self.name)
 
 
@@ -255,20 +254,11 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in extra.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
 def cell_fingerprint(method: str, cfg: Config, ignores: Sequence[str] = ()) -> str:
     """Hash of what determines a cell's results: the method and its config, minus where it lives,
     how it is shown and the sections in `ignores`, so a moved sweep folder, another --progress
     or a change to a section the method never reads still resumes."""
-    d = cfg.to_dict()
-    for key in ("runs_root", "run_name", "config", "resume", "progress", *ignores):
-        d.pop(key, None)
+    d = {k: v for k, v in fingerprint_fields(cfg).items() if k not in ignores}
     return fingerprint({"method": method, "config": d})
 
 
@@ -286,7 +276,7 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
     if len(set(sweep.seeds)) != len(sweep.seeds):
         raise SkillTreeError(f"repeated seeds in {list(sweep.seeds)}")
     shared = load_override_file(sweep.config) if sweep.config is not None else {}
-    shared = _merge(shared, parse_overrides(sweep.overrides))
+    shared = deep_merge(shared, parse_overrides(sweep.overrides))
     reserved = sorted(set(shared) & set(_RESERVED_KEYS))
     if reserved:
         raise SkillTreeError(f"sweep overrides may not set {', '.join(reserved)}: the sweep sets "
@@ -341,9 +331,8 @@ def is_cell_done(cell: Cell) -> bool:
 
 # -- running one cell (in a worker process) -------------------------------------------------------
 def _init_worker() -> None:
-    """One thread per worker: N single-threaded cells beat N cells fighting over N cores."""
-    import torch
-
+    """One thread per worker process: N single-threaded cells beat N cells fighting over N
+    cores."""
     torch.set_num_threads(1)
 
 

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from skilltree.errors import ArtifactError
+from skilltree.fingerprint import fingerprint
 from skilltree.io import atomic_dir, atomic_path, load_tensors, read_json, save_tensors, write_json
-from skilltree.runs import MetricsLogger, RunDir, fingerprint, metric_series, read_metrics
+from skilltree.runs import MetricsLogger, RunDir, metric_series, read_metrics
 
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path):

@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -26,35 +26,12 @@ from skilltree.baselines.spirl import (
     gaussian_log_prob,
     squashed_gaussian_log_prob,
 )
+from skilltree.config.baselines import BCSACConfig
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import DatasetError
 from skilltree.rl.sac import TrainConfig
 from skilltree.runs import MetricsLogger, RunDir
-
-
-@dataclass
-class BCSACConfig:
-    """Behaviour cloning and flat-SAC settings (other SAC settings are Stage 2's)."""
-
-    hidden: int = 256
-    """Width of the BC / SAC policy MLP."""
-    layers: int = 3
-    """Hidden layers of the BC / SAC policy MLP."""
-    steps: int = 5000
-    """Behaviour-cloning gradient steps."""
-    batch_size: int = 256
-    """(s, a) pairs per BC gradient step."""
-    lr: float = 1e-3
-    """Adam learning rate of behaviour cloning."""
-    action_clip: float = 0.999
-    """Dataset actions are clipped to +-this before atanh (a saturated +-1 has no finite u)."""
-    gamma: float = 0.99
-    """Discount per ENV step of the flat SAC (Stage 2's gamma is per 10-step skill)."""
-    updates_per_step: float = 1.0
-    """Gradient updates per env step of the flat SAC (standard SAC: 1)."""
-    target_entropy: float | None = None
-    """Entropy target of the flat SAC's alpha; None = -act_dim (the usual SAC choice)."""
 
 
 def identity_decode(obs_raw: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

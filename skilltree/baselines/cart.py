@@ -26,24 +26,11 @@ import torch
 from sklearn.tree import DecisionTreeRegressor
 from sklearn.tree._tree import NODE_DTYPE, Tree
 
+from skilltree.config.baselines import CartConfig
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.io import read_json, write_json
 
 _FORMAT = "skilltree.cart_policy"
-
-
-@dataclass
-class CartConfig:
-    """CART-baseline settings."""
-
-    episodes: int = 1000
-    """Teacher (SPiRL) roll-outs to imitate (paper: 1000 trajectories)."""
-    max_depth: int = 10
-    """Depth of the regression tree (paper: 10, ~1000 leaves)."""
-    min_samples_leaf: int = 1
-    """Smallest number of training states in a leaf (sklearn's `min_samples_leaf`)."""
-    heldout_fraction: float = 0.2
-    """Fraction of teacher TRAJECTORIES held out to measure the tree's action error."""
 
 
 @dataclass(frozen=True)

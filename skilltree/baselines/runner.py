@@ -32,20 +32,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
-from skilltree.baselines.bc_sac import BCSACConfig, bc_sac_train_config, fit_bc, identity_decode
-from skilltree.baselines.cart import CartConfig, CartPolicy, fit_cart, record_teacher
+from skilltree.baselines.bc_sac import bc_sac_train_config, fit_bc, identity_decode
+from skilltree.baselines.cart import CartPolicy, fit_cart, record_teacher
 from skilltree.baselines.spirl import (
     ActionReplay,
     ContinuousLearner,
     ContinuousSelector,
-    SpirlConfig,
     SpirlSkillModel,
     SquashedGaussianSAC,
     gaussian_act,
@@ -54,39 +53,24 @@ from skilltree.baselines.spirl import (
     save_policy,
     spirl_train_config,
 )
-from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, VQSpirlConfig, fit_mlp_prior
+from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, fit_mlp_prior
+from skilltree.config import Config, config_from_dict
+from skilltree.config.baselines import BASELINES, TITLES, BaselineConfig
+from skilltree.envs.factory import load_play_data, make_env
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
+from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.io import load_tensors, read_json, save_tensors, write_json, write_text
+from skilltree.models.skill_model import SkillModel
+from skilltree.pipeline import run_collect, run_pretrain
+from skilltree.pretrain import FINAL_MODEL_NAME
 from skilltree.rl.loop import evaluate_modes, log_eval, train_online
 from skilltree.rl.replay import ReplayBuffer
-from skilltree.rl.rollout import Selector
+from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import SkillSAC, SkillSACLearner, TrainConfig
-from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
+from skilltree.runs import MetricsLogger, RunDir
 from skilltree.seeding import seed_everything
-
-if TYPE_CHECKING:  # skilltree.config may import BaselineConfig from here: no import at run time
-    from skilltree.config import Config
-
-BASELINES: tuple[str, ...] = ("spirl", "vq-spirl", "bc-sac", "cart")
-TITLES = {"spirl": "SPiRL", "vq-spirl": "VQ-SPiRL", "bc-sac": "BC+SAC", "cart": "CART"}
-
-
-@dataclass
-class BaselineConfig:
-    """The baselines' own settings; everything shared with SkillTree comes from `Config`."""
-
-    spirl: SpirlConfig = field(default_factory=SpirlConfig)
-    """SPiRL: continuous skills, Gaussian prior, SAC over z."""
-    vq_spirl: VQSpirlConfig = field(default_factory=VQSpirlConfig)
-    """VQ-SPiRL: SkillTree's VQ skills with an MLP prior and MLP policy."""
-    bc_sac: BCSACConfig = field(default_factory=BCSACConfig)
-    """BC+SAC: behaviour cloning, then flat SAC."""
-    cart: CartConfig = field(default_factory=CartConfig)
-    """CART: a depth-10 regression tree imitating the SPiRL agent on raw actions."""
-    num_threads: int = 1
-    """torch intra-op threads while a baseline runs (restored afterwards); these networks are
-    small, and on a shared machine extra threads mostly add contention."""
+from skilltree.threads import torch_threads
 
 
 def baseline_config(cfg: Config) -> BaselineConfig:
@@ -117,17 +101,17 @@ class _Run:
         cfg = self.cfg
         parts: dict[str, Any] = {
             "method": self.name, "stage": stage, "dataset": cfg.dataset_ref(), "seed": cfg.seed,
-            "env": cfg.preset.name, "pretrain": result_fields(cfg.pretrain),
-            "collect": None if cfg.dataset is not None else result_fields(cfg.collect),
+            "env": cfg.preset.name, "pretrain": fingerprint_fields(cfg.pretrain),
+            "collect": None if cfg.dataset is not None else fingerprint_fields(cfg.collect),
             "section": _section(self.bcfg, self.name, stage),
         }
         if stage in ("train", "evaluate"):
-            parts["train"] = result_fields(cfg.train)
+            parts["train"] = fingerprint_fields(cfg.train)
         if stage == "evaluate":
-            parts["evaluate"] = asdict(cfg.evaluate)
+            parts["evaluate"] = fingerprint_fields(cfg.evaluate)
         if self.name == "cart":
             parts["teacher"] = _make_run(self.base, self.bcfg, "spirl").fingerprint("train")
-            parts["evaluate"] = asdict(cfg.evaluate)
+            parts["evaluate"] = fingerprint_fields(cfg.evaluate)
         return fingerprint(parts)
 
     def done(self, stage: str) -> bool:
@@ -138,9 +122,7 @@ class _Run:
                                seconds=time.perf_counter() - started)
 
     def env(self, num_envs: int, seed: int) -> Any:
-        from skilltree.pipeline import make_env
-
-        return make_env(self.cfg, num_envs, seed)
+        return make_env(self.cfg.preset, num_envs, seed)
 
     def train_config(self, train: TrainConfig) -> TrainConfig:
         return replace(train, seed=self.cfg.seed)
@@ -158,8 +140,9 @@ later), so that changing, e.g., SPiRL's delta does not retrain its skills."""
 
 def _section(bcfg: BaselineConfig, name: str, stage: str) -> dict[str, Any]:
     if name == "cart":
-        return {"cart": asdict(bcfg.cart)}  # the teacher enters through its own fingerprint
-    section = asdict(getattr(bcfg, name.replace("-", "_")))
+        # the teacher enters through its own fingerprint
+        return {"cart": fingerprint_fields(bcfg.cart)}
+    section = fingerprint_fields(getattr(bcfg, name.replace("-", "_")))
     keep = _STAGE_FIELDS.get((name, stage))
     return section if keep is None else {k: section[k] for k in keep}
 
@@ -181,9 +164,7 @@ def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
         raise SkillTreeError(f"unknown baseline '{name}'; valid: {', '.join(BASELINES)}")
     bcfg = baselines if baselines is not None else baseline_config(cfg)
     run = _make_run(cfg, bcfg, key)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(bcfg.num_threads)
-    try:
+    with torch_threads(bcfg.num_threads):
         run.run_dir.create()
         write_json(run.run_dir.file("config.json"), run.cfg.to_dict())
         write_json(run.run_dir.file("baseline.json"),
@@ -196,8 +177,6 @@ def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
                    "cart": _run_cart}[key](run)
         return {**read_json(run.run_dir.file("results.json")), "run_dir": str(run.run_dir.path),
                 "skipped": False, "reports": reports}
-    finally:
-        torch.set_num_threads(threads)
 
 
 def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
@@ -208,8 +187,6 @@ def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
     The run's own config.json and baseline.json say what to rebuild; the SkillTree run (VQ-SPiRL's
     skills) and the SPiRL teacher (CART) are found where that config puts them.
     """
-    from skilltree.config import config_from_dict
-
     run_dir = RunDir(Path(path))
     for needed in ("config.json", "baseline.json"):
         if not run_dir.file(needed).exists():
@@ -233,18 +210,12 @@ def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
 
 # -- shared steps ----------------------------------------------------------------------------------
 def _dataset(run: _Run):
-    """Make sure the play data exists (the pipeline's collect stage), then read it."""
-    from skilltree.data.minari_io import load_dataset
-    from skilltree.pipeline import adapt_dataset, run_collect
-
+    """Make sure the play data exists (the pipeline's collect stage), then read it in the
+    observation layout SkillTree's stages see (e.g. D4RL Kitchen data)."""
     if run.cfg.dataset is not None or not run.run_dir.is_done(
             "collect", run.cfg.stage_fingerprint("collect")):
         run_collect(run.cfg)
-    try:  # the same observation layout as SkillTree's stages see (e.g. D4RL Kitchen data)
-        return adapt_dataset(run.cfg, load_dataset(run.cfg.dataset_ref()))
-    except FileNotFoundError:
-        raise SkillTreeError(f"dataset '{run.cfg.dataset_ref()}' not found under the dataset "
-                             "root") from None
+    return load_play_data(run.cfg.preset, run.cfg.dataset_ref())
 
 
 EvalPolicy = tuple[str, Callable[[int], tuple[Selector, torch.Tensor]], Callable, int, int | None]
@@ -353,10 +324,6 @@ def _spirl_policies(run: _Run, model: SpirlSkillModel) -> list[EvalPolicy]:
 def _vq_skill_model(run: _Run) -> tuple[Any, str]:
     """SkillTree's Stage-1 model: from the SkillTree run directory if it finished there under
     this configuration, else trained in the baseline's directory by the pipeline's stage."""
-    from skilltree.models.skill_model import SkillModel
-    from skilltree.pipeline import run_pretrain
-    from skilltree.pretrain import FINAL_MODEL_NAME
-
     fp = run.cfg.stage_fingerprint("pretrain")  # independent of the run directory's name
     source = RunDir(run.base.run_dir_path)
     if not source.is_done("pretrain", fp):
@@ -407,8 +374,6 @@ def _run_vq_spirl(run: _Run) -> dict[str, Any]:
 
 
 def _vq_spirl_policies(run: _Run, model: Any) -> list[EvalPolicy]:
-    from skilltree.rl.rollout import tree_selector
-
     prior_path, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
     prior, policy = MLPSkillPrior.load(prior_path), MLPSkillPrior.load(policy_path)
     codebook = load_tensors(codebook_path)["codebook"]
@@ -554,9 +519,6 @@ def _finished_spirl_policies(run: _Run) -> list[EvalPolicy]:
 
 
 def _finished_vq_spirl_policies(run: _Run) -> list[EvalPolicy]:
-    from skilltree.models.skill_model import SkillModel
-    from skilltree.pretrain import FINAL_MODEL_NAME
-
     source = RunDir(read_json(run.run_dir.file("prior.json"))["skills_from"])
     return _vq_spirl_policies(run, SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval())
 

@@ -47,6 +47,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from skilltree.config.baselines import SpirlConfig
 from skilltree.data.episode import Episode
 from skilltree.data.windows import WindowSampler, split_by_trajectory
 from skilltree.errors import ArtifactError, DatasetError
@@ -64,22 +65,6 @@ LOG_2PI = math.log(2.0 * math.pi)
 LOG_STD_BOUNDS = (-10.0, 2.0)
 """Range of every Gaussian log-std here (posterior, prior, policy), applied by a smooth squash so
 the gradient never vanishes; the prior must be able to match a sharp posterior."""
-
-
-@dataclass
-class SpirlConfig:
-    """SPiRL hyperparameters (the skill model's shared parts come from `PretrainConfig`)."""
-
-    kl_weight: float = 5e-4
-    """Weight of KL(q(z|window) || N(0, I)) in the skill loss (SPiRL's Kitchen value 5e-4)."""
-    prior_hidden: int = 128
-    """Width of the Gaussian prior MLP p(z|s); the SAC policy copies this architecture."""
-    prior_layers: int = 5
-    """Hidden layers of the prior MLP (and of the prior-initialised policy)."""
-    delta: float = 5.0
-    """Target divergence KL(pi || prior) that alpha is tuned toward (authors' value 5)."""
-    action_range: float = 2.0
-    """The policy's z = action_range * tanh(u) (authors' value 2)."""
 
 
 # -- 1. Gaussian math (pure functions) -----------------------------------------------------------

@@ -19,7 +19,6 @@ only the prior and the policy are MLPs instead of soft decision trees.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from skilltree.config.baselines import VQSpirlConfig
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import ArtifactError, DatasetError
@@ -36,25 +36,6 @@ from skilltree.models.skill_model import SkillModel
 from skilltree.pretrain import PretrainConfig, window_labels
 from skilltree.rl.critic import mlp
 from skilltree.runs import MetricsLogger, RunDir
-
-
-@dataclass
-class VQSpirlConfig:
-    """VQ-SPiRL hyperparameters (skills and SAC settings are SkillTree's)."""
-
-    delta: float = 1.5
-    """Target divergence KL(pi || prior) of the discrete SAC (paper: 1.5)."""
-    prior_hidden: int = 256
-    """Width of the MLP prior p(k|s) (the policy copies it)."""
-    prior_layers: int = 3
-    """Hidden layers of the MLP prior (and policy)."""
-    prior_steps: int = 3000
-    """Gradient steps fitting the MLP prior."""
-    prior_batch_size: int = 256
-    """Windows per prior gradient step."""
-    prior_lr: float = 1e-3
-    """Adam learning rate of the prior fit."""
-
 
 _PRIOR_FORMAT = "skilltree.mlp_skill_prior"
 

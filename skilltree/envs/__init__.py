@@ -9,10 +9,10 @@ import importlib.util
 
 import gymnasium
 
-from skilltree.envs.tasks import MKBL, MLSH
+from skilltree.subtasks import MKBL, MLSH
 
-# The task tuples come from the light `tasks` module, so `import skilltree` does not import the
-# simulators. No max_episode_steps: each env truncates itself.
+# Task tuples from the light `skilltree.subtasks`, so `import skilltree` imports no simulator.
+# No max_episode_steps: each env truncates itself.
 MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": MKBL, "MiniKitchen-MLSH-v0": MLSH}
 KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": MKBL, "Kitchen-MLSH-v0": MLSH}
 

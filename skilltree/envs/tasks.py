@@ -21,22 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from skilltree.errors import SkillTreeError
-
-KITCHEN_SUBTASKS: tuple[str, ...] = (
-    "microwave",
-    "kettle",
-    "bottom burner",
-    "top burner",
-    "light switch",
-    "slide cabinet",
-    "hinge cabinet",
-)
-"""The seven Kitchen subtasks, shared by MiniKitchen and Franka Kitchen; subtask labels and
-`info["subtask_done"]` index this order."""
-MKBL: tuple[str, ...] = ("microwave", "kettle", "bottom burner", "light switch")
-"""The paper's first ordered task."""
-MLSH: tuple[str, ...] = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
-"""The paper's second ordered task."""
+from skilltree.subtasks import KITCHEN_SUBTASKS, MKBL, MLSH  # noqa: F401 (re-exported)
 
 
 def subtask_indices(subtasks: Sequence[str], tasks: Sequence[str]) -> np.ndarray:

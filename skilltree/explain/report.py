@@ -22,21 +22,6 @@ from skilltree.data.episode import Episode
 from skilltree.rl.rollout import Selector, fixed_selector, run_episodes
 
 
-@dataclass
-class ExplainConfig:
-    """What the `explain` stage measures and draws."""
-
-    episodes_per_skill: int = 20
-    """Episodes per skill for the skill x subtask matrix (policy fixed to that skill)."""
-    states_file: Path | None = None
-    """Optional .npy/.csv/.json file of states (N, obs_dim) whose decision paths are explained;
-    default: the states of the recorded episode."""
-    max_path_states: int = 8
-    """At most this many states get a written decision path."""
-    label_windows: int = 20_000
-    """Dataset windows encoded to count demonstrator labels per skill."""
-
-
 def skill_subtask_matrix(
     env: Any,
     decode: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],

@@ -20,6 +20,7 @@ Files: `save(prefix)` writes `<prefix>.safetensors` (weights and normalisation b
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
@@ -29,6 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import load_tensors, read_json, save_tensors, write_json
 from skilltree.models import vq
@@ -81,6 +83,27 @@ class SkillModelConfig:
     4.8 stds, so there the clip is the identity on the data."""
     feature_names: tuple[str, ...] | None = None
     """Names of the observation features (used by the prior's explanations)."""
+
+    @classmethod
+    def from_pretrain(cls, config: PretrainConfig, obs_dim: int, act_dim: int,
+                      feature_names: Sequence[str] | None) -> SkillModelConfig:
+        """The architecture part of a Stage-1 config, with the data's dimensions."""
+        return cls(
+            obs_dim=obs_dim,
+            act_dim=act_dim,
+            num_skills=config.num_skills,
+            latent_dim=config.latent_dim,
+            horizon=config.horizon,
+            encoder=config.encoder,
+            encoder_hidden=config.encoder_hidden,
+            decoder_hidden=config.decoder_hidden,
+            decoder_layers=config.decoder_layers,
+            decoder_norm=config.decoder_norm,
+            prior_depth=config.prior_depth,
+            obs_clip=config.obs_clip,
+            beta=config.beta,
+            feature_names=None if feature_names is None else tuple(feature_names),
+        )
 
     @classmethod
     def preset(cls, env_family: str, **overrides: Any) -> SkillModelConfig:

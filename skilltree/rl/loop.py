@@ -18,20 +18,19 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
+from skilltree.config.train import TrainConfig
 from skilltree.errors import ArtifactError
+from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json
 from skilltree.rl.replay import Batch
 from skilltree.rl.rollout import HierarchicalCollector, Selector, run_episodes, summarize
-from skilltree.runs import MetricsLogger, RunDir, fingerprint, result_fields
+from skilltree.runs import MetricsLogger, RunDir
 from skilltree.seeding import numpy_rng_state, restore_numpy_rng, restore_torch_rng, torch_rng_state
-
-if TYPE_CHECKING:  # skilltree.rl.sac imports this module
-    from skilltree.rl.sac import TrainConfig
 
 EnvFactory = Callable[[int, int], Any]
 """``env_factory(num_envs, seed)`` -> the batched task env."""
@@ -99,9 +98,7 @@ def selection_score(result: dict[str, dict[str, float]]) -> float:
 
 def resume_fingerprint(config: TrainConfig) -> str:
     """Fingerprint of what a resumed run must share; the budget may be extended on resume."""
-    d = result_fields(config)
-    d.pop("total_env_steps")
-    return fingerprint(d)
+    return fingerprint(fingerprint_fields(config, "resume"))
 
 
 def check_resume_fingerprint(path: Path, found: str, expected: str) -> None:

@@ -3,15 +3,11 @@ the MLP prior fit, and `SkillSAC(prior=mlp)` training an MLP policy with SkillSA
 
 from __future__ import annotations
 
-import ast
-import dataclasses
-import inspect
-
 import numpy as np
 import pytest
 import torch
 
-from skilltree.baselines import bc_sac, cart, runner, spirl, vq_spirl
+from skilltree.baselines import vq_spirl
 from skilltree.baselines.bc_sac import BCSACConfig, bc_sac_train_config, fit_bc, identity_decode
 from skilltree.baselines.vq_spirl import MLPSkillPrior, VQSpirlConfig, fit_mlp_prior
 from skilltree.data.episode import Episode
@@ -44,20 +40,6 @@ def episodes(n: int, length: int = 30, seed: int = 0) -> list[Episode]:
         z = np.zeros(length, np.float32)
         out.append(Episode(obs, act, z, z.astype(bool), z.astype(bool), id=i))
     return out
-
-
-@pytest.mark.parametrize("module", [spirl, vq_spirl, bc_sac, cart, runner])
-def test_every_config_field_has_a_docstring(module) -> None:
-    configs = [obj for obj in vars(module).values()
-               if inspect.isclass(obj) and dataclasses.is_dataclass(obj)
-               and obj.__module__ == module.__name__ and obj.__name__.endswith("Config")]
-    assert configs
-    for cls in configs:
-        body = ast.parse(inspect.getsource(cls)).body[0].body
-        documented = {node.target.id for node, nxt in zip(body, body[1:], strict=False)
-                      if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
-                      and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)}
-        assert documented == {f.name for f in dataclasses.fields(cls)}, cls.__name__
 
 
 def test_behaviour_cloning_recovers_a_known_policy(tmp_path) -> None:

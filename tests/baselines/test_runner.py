@@ -19,6 +19,7 @@ from skilltree.baselines.bc_sac import identity_decode
 from skilltree.baselines.cart import CartPolicy
 from skilltree.baselines.spirl import ContinuousSelector
 from skilltree.config import build_config
+from skilltree.envs.factory import make_env
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.io import read_json, write_json
 from skilltree.rl.rollout import run_episodes
@@ -164,7 +165,7 @@ def test_cart_reuses_the_spirl_run_reports_leaves_and_acts_within_bounds(runs) -
         executed.append(action.numpy().copy())
         return identity_decode(obs, action)
 
-    env = pipeline.make_env(cfg, 4, 123)
+    env = make_env(cfg.preset, 4, 123)
     select = ContinuousSelector(cart.predict, 4, 3)
     episodes = run_episodes(env, recording_decode, select.table, select, 4, horizon=1, seed=5)
     acts = np.concatenate(executed)

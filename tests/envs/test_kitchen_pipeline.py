@@ -24,12 +24,13 @@ from minari.data_collector import EpisodeBuffer  # noqa: E402
 from skilltree.collect import CollectConfig, collect  # noqa: E402
 from skilltree.config import build_config  # noqa: E402
 from skilltree.data.minari_io import load_dataset  # noqa: E402
+from skilltree.envs.factory import adapt_dataset, load_play_data, make_env  # noqa: E402
 from skilltree.envs.kitchen import NAMED_FEATURES, SUBTASKS, BatchedKitchenEnv  # noqa: E402
 from skilltree.envs.kitchen_expert import PLAY_MAX_STEPS  # noqa: E402
 from skilltree.envs.tasks import MKBL, MLSH  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.models.skill_model import SkillModel  # noqa: E402
-from skilltree.pipeline import _load_data, make_env, run_pretrain  # noqa: E402
+from skilltree.pipeline import run_pretrain  # noqa: E402
 from skilltree.pretrain import FINAL_MODEL_NAME, pretrain  # noqa: E402
 from skilltree.runs import RunDir  # noqa: E402
 
@@ -66,7 +67,7 @@ def test_kitchen_presets_and_alias():
 
 def test_make_env_kitchen_steps_two_envs():
     cfg = build_config("kitchen-mlsh")
-    env = make_env(cfg, 2, seed=0)
+    env = make_env(cfg.preset, 2, seed=0)
     try:
         assert isinstance(env, BatchedKitchenEnv)
         assert env.num_envs == 2 and env.tasks == MLSH
@@ -84,7 +85,7 @@ def test_make_env_kitchen_steps_two_envs():
         np.testing.assert_array_equal(info["num_completed"], [0, 0])
     finally:
         env.close()
-    play = make_env(cfg, 1, seed=0, play=True, max_episode_steps=7)
+    play = make_env(cfg.preset, 1, seed=0, play=True, max_episode_steps=7)
     try:
         assert play.tasks == () and play.envs[0].max_episode_steps == 7
     finally:
@@ -199,7 +200,7 @@ def test_frankakitchen_schema_dataset_loads_and_feeds_pretrain(
                      "checkpoint_every": 3, "log_every": 3, "prior_refit_steps": 5,
                      "decoder_steps": 0, "lr_schedule": "constant"},
     })
-    data = _load_data(cfg)
+    data = load_play_data(cfg.preset, cfg.dataset_ref())
     assert data.observation_dim == 39 and data.feature_names == NAMED_FEATURES
     for got, want in zip(data.episodes, raw.episodes, strict=True):
         np.testing.assert_array_equal(got.observations, want.observations[:, :39])
@@ -222,8 +223,6 @@ def test_frankakitchen_schema_dataset_loads_and_feeds_pretrain(
 
 
 def test_kitchen_dataset_of_another_width_is_refused():
-    from skilltree.pipeline import adapt_dataset
-
     cfg = build_config("kitchen-mkbl")
 
     class Fake:
@@ -231,7 +230,7 @@ def test_kitchen_dataset_of_another_width_is_refused():
         observation_dim = 60
 
     with pytest.raises(SkillTreeError, match="60-dim observations"):
-        adapt_dataset(cfg, Fake())
+        adapt_dataset(cfg.preset, Fake())
     mini = build_config("minikitchen-mkbl")
     fake = Fake()
-    assert adapt_dataset(mini, fake) is fake  # other families: untouched
+    assert adapt_dataset(mini.preset, fake) is fake  # other families: untouched

@@ -43,22 +43,6 @@ def _agent(fake_skill_model, **overrides):
     return model, SkillSAC(model, cfg)
 
 
-def test_config_fields_all_have_docstrings() -> None:
-    import ast
-    import inspect
-
-    import skilltree.rl.sac as sac
-
-    tree = ast.parse(inspect.getsource(sac.TrainConfig))
-    body = tree.body[0].body
-    documented = {
-        node.target.id for node, nxt in zip(body, body[1:], strict=False)
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
-        and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)
-    }
-    assert documented == {f.name for f in dataclasses.fields(TrainConfig)}
-
-
 def test_gradients_reach_tree_and_codebook_not_decoder_or_prior(fake_skill_model) -> None:
     model, agent = _agent(fake_skill_model)
     before = {k: v.clone() for k, v in model.state_dict().items()}
@@ -152,7 +136,7 @@ def test_td_target_bootstraps_on_truncation_not_termination(fake_skill_model) ->
 
 
 def test_thread_count_does_not_change_updates(fake_skill_model) -> None:
-    """What lets fingerprints leave `num_threads` out (skilltree.runs.EXECUTION_FIELDS)."""
+    """What lets fingerprints leave `num_threads` out (`skilltree.fingerprint.EXECUTION`)."""
     states, previous = [], torch.get_num_threads()
     try:
         for threads in (1, 2):

@@ -12,20 +12,21 @@ import copy
 import json
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from skilltree.baselines.runner import BaselineConfig
-from skilltree.collect import CollectConfig
-from skilltree.distill import DistillConfig
+from skilltree.config.baselines import BaselineConfig
+from skilltree.config.collect import CollectConfig
+from skilltree.config.distill import DistillConfig
+from skilltree.config.evaluate import EvaluateConfig
+from skilltree.config.explain import ExplainConfig
+from skilltree.config.presets import EnvPreset, resolve_budget, resolve_preset
+from skilltree.config.pretrain import PretrainConfig
+from skilltree.config.train import TrainConfig
 from skilltree.errors import SkillTreeError
-from skilltree.evaluate import EvaluateConfig
-from skilltree.explain.report import ExplainConfig
-from skilltree.presets import EnvPreset, resolve_budget, resolve_preset
-from skilltree.pretrain import PretrainConfig
-from skilltree.rl.sac import TrainConfig
-from skilltree.runs import fingerprint, result_fields
+from skilltree.fingerprint import EXECUTION, fingerprint, fingerprint_fields
 
 
 @dataclass
@@ -39,17 +40,17 @@ class Config:
     """Named compute budget: tiny (smoke test), small (minutes), default (the full preset)."""
     seed: int = 0
     """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
-    run_name: str | None = None
+    run_name: str | None = field(default=None, metadata=EXECUTION)
     """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`)."""
-    runs_root: Path = Path("runs")
+    runs_root: Path = field(default=Path("runs"), metadata=EXECUTION)
     """Folder holding run directories."""
     dataset: str | None = None
     """Minari dataset id or path to learn from; default: the preset's generated play data."""
-    config: Path | None = None
+    config: Path | None = field(default=None, metadata=EXECUTION)
     """JSON or YAML file of overrides (nested like this config), applied before the flags."""
-    resume: bool = False
+    resume: bool = field(default=False, metadata=EXECUTION)
     """Continue an interrupted stage from its last checkpoint instead of starting it afresh."""
-    progress: bool = True
+    progress: bool = field(default=True, metadata=EXECUTION)
     """Show progress bars."""
     method: Literal["skilltree", "spirl", "vq-spirl", "bc-sac", "cart"] = "skilltree"
     """What `skilltree run` trains: SkillTree, or one of the paper's baselines (same data,
@@ -100,7 +101,7 @@ class Config:
         for s in upto:
             if s == "collect" and self.dataset is not None:
                 continue  # an external dataset is identified by its id alone
-            parts[s] = result_fields(getattr(self, s))
+            parts[s] = fingerprint_fields(getattr(self, s))
         return fingerprint(parts)
 
     def to_dict(self) -> dict[str, Any]:
@@ -202,11 +203,12 @@ def load_override_file(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """`base` with `extra` merged in, nested mappings key by key; neither input is changed."""
     out = copy.deepcopy(base)
     for k, v in extra.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
+            out[k] = deep_merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -222,8 +224,8 @@ def build_config(
     env = file_overrides.pop("env", env)
     budget = file_overrides.pop("budget", budget)
     preset = resolve_preset(env)
-    layers = _deep_merge(preset.overrides, resolve_budget(budget))
-    layers = _deep_merge(layers, file_overrides)
+    layers = deep_merge(preset.overrides, resolve_budget(budget))
+    layers = deep_merge(layers, file_overrides)
     return apply_overrides(Config(env=env, budget=budget), layers)
 
 

@@ -82,7 +82,7 @@ def test_stage_fingerprints_track_upstream_changes():
 
 
 def test_minikitchen_preset_collects_its_measured_dataset_size() -> None:
-    from skilltree.presets import resolve_preset
+    from skilltree.config.presets import resolve_preset
 
     cfg = build_config(env="minikitchen-mlsh")
     assert cfg.collect.episodes == 2400

@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from skilltree.envs.tasks import MKBL, MLSH
 from skilltree.errors import SkillTreeError
+from skilltree.subtasks import MKBL, MLSH
 
 
 @dataclass(frozen=True)

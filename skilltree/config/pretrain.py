@@ -1,0 +1,89 @@
+"""Stage 1 settings: the skill model's architecture and its training loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from skilltree.fingerprint import EXECUTION, RESUME_SAFE
+
+
+@dataclass
+class PretrainConfig:
+    """Stage-1 hyperparameters (model architecture and training loop)."""
+
+    steps: int = 12000
+    """Gradient steps (the authors ran ~480k x 128 windows). On MiniKitchen (600 play
+    trajectories, seed 0, 200 fresh demonstrations) closed-loop reproduction was 66.8% after
+    6,000 steps, 74.6% after 12,000 and 74.8% after 18,000, while the held-out action error
+    hardly moved (0.105, 0.104, 0.103): the replay needs precision the mean error does not
+    show. 12,000 x 256 windows take ~3 minutes on one core of the 2-core Xeon dev box."""
+    batch_size: int = 256
+    """Windows per gradient step (authors' code: 128). At MiniKitchen's fixed budget 256 windows
+    x 5 decoder steps reproduced demonstrations better in closed loop than 128 x 10."""
+    decoder_steps: int = 5
+    """Steps of each window on which the decoder is scored (random, distinct); 0 = all h.
+    Fewer steps per window with more windows per batch spends the same compute on more varied
+    data (consecutive steps of one window are nearly redundant)."""
+    lr: float = 1e-3
+    """RAdam learning rate (authors' code: RAdam 1e-3)."""
+    lr_schedule: Literal["constant", "cosine"] = "cosine"
+    """'cosine' anneals the learning rate from `lr` to `lr * min_lr_fraction` over `steps`
+    (the authors used 'constant'). The closed-loop decoder needs precise actions, and the final
+    annealing lowers the action error markedly at a fixed budget."""
+    min_lr_fraction: float = 0.05
+    """Final learning rate of the cosine schedule, as a fraction of `lr`."""
+    num_skills: int = 16
+    """K, codebook size (paper: 16 Kitchen/Office, 8 CALVIN)."""
+    latent_dim: int = 10
+    """D, skill embedding size (paper: 10)."""
+    horizon: int = 10
+    """h, actions per window / env steps per skill (paper: 10)."""
+    encoder: Literal["lstm", "mlp"] = "mlp"
+    """Window encoder: 'mlp' (flat window, default) or 'lstm' (the authors' code). On MiniKitchen
+    at equal steps the MLP reproduced more demonstrations in closed loop (63% vs 55%) at about a
+    quarter of the LSTM's cost per step; see the report."""
+    encoder_hidden: int = 128
+    """Encoder width."""
+    decoder_hidden: int = 128
+    """Decoder hidden width (authors: 128)."""
+    decoder_layers: int = 5
+    """Decoder hidden layers (authors: 5)."""
+    decoder_norm: Literal["layer", "batch", "none"] = "layer"
+    """Decoder normalisation; 'layer' behaves identically in training and execution."""
+    prior_depth: int = 6
+    """Depth of the soft-decision-tree skill prior (paper: 6)."""
+    obs_clip: float | None = 10.0
+    """Normalised states are clipped to +-this in every stage (None: off); see
+    `SkillModelConfig.obs_clip`."""
+    prior_refit_steps: int = 3000
+    """Extra steps, after the joint training, that fit the tree prior alone to the FINAL
+    encoder's code index of every training window (0 = off). The objective is the joint one's
+    prior term (cross entropy, no gradient into the encoder), but with fixed labels and a
+    higher learning rate: during joint training the labels move and a soft tree at the model's
+    1e-3 learns slowly. Measured on MiniKitchen (3000-step skill model): held-out prior accuracy
+    0.26 after joint training, 0.42 after the refit; a 3x256 MLP reaches 0.56."""
+    prior_refit_lr: float = 3e-2
+    """Adam learning rate of the prior refit (measured 1e-3: 0.34, 1e-2: 0.40, 3e-2: 0.42)."""
+    beta: float = 0.25
+    """Commitment-loss weight (paper: 0.25)."""
+    dead_after: int = 100
+    """A code not selected by any batch for this many consecutive steps is revived."""
+    revive_noise: float = 0.05
+    """Std of the noise added to a revived code, relative to the batch's encoder-output std."""
+    val_fraction: float = 0.1
+    """Fraction of TRAJECTORIES held out for validation (never split by window)."""
+    val_windows: int = 2048
+    """Fixed validation windows (drawn once from the held-out trajectories)."""
+    log_every: int = field(default=50, metadata=RESUME_SAFE)
+    """Steps between train-metric log rows (averages over the interval)."""
+    eval_every: int = field(default=500, metadata=RESUME_SAFE)
+    """Steps between validation passes."""
+    checkpoint_every: int = field(default=1000, metadata=RESUME_SAFE)
+    """Steps between atomic checkpoints, plus one at the end (only the newest is kept)."""
+    seed: int = 0
+    """Seed of the split, the samplers, the initialisation and the code revival."""
+    num_threads: int = field(default=1, metadata=EXECUTION)
+    """torch intra-op threads during training (restored afterwards). 1 by default: at these
+    layer sizes a second thread gains little, and when the other core is busy (data loading, a
+    sweep's other cell) two threads thrash: measured 2 vs 20 steps/s on the loaded dev machine."""

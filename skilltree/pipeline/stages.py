@@ -1,0 +1,281 @@
+"""The pipeline's stages, each a function of one `Config`: collect, pretrain, train, distill,
+evaluate and explain.
+
+Each stage reads its inputs from the run directory (refusing ones that are missing or were made
+under another configuration), writes its artifacts atomically, and marks itself done with the
+fingerprint of the configuration it ran under.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import torch
+from rich.console import Console
+
+from skilltree.collect import collect
+from skilltree.config import Config
+from skilltree.data.windows import split_by_trajectory
+from skilltree.distill import distill_with_dagger, effective_dc_threshold, fit_distilled_tree
+from skilltree.envs.factory import load_play_data, make_env
+from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
+from skilltree.explain.paths import decision_path_text
+from skilltree.explain.report import (
+    demonstrator_label_counts,
+    load_states_file,
+    record_episode,
+    skill_subtask_matrix,
+)
+from skilltree.explain.skills import (
+    describe_skills,
+    plot_skill_subtask_matrix,
+    plot_skill_timeline,
+)
+from skilltree.explain.tree_plot import plot_distilled_tree, tree_rules_text
+from skilltree.io import save_tensors, write_json, write_text
+from skilltree.pipeline.artifacts import (
+    DAGGER_VARIANT,
+    finish,
+    policy,
+    prepare,
+    require,
+    skill_model,
+    variants,
+)
+from skilltree.pipeline.artifacts import distilled as distilled_trees
+from skilltree.pipeline.rollouts import rollout_high_level
+from skilltree.pretrain import closed_loop_check, pretrain
+from skilltree.rl.rollout import tree_selector
+from skilltree.rl.sac import train
+from skilltree.runs import RunDir
+from skilltree.subtasks import FAMILY_SUBTASKS
+
+console = Console()
+
+
+def run_collect(cfg: Config) -> dict[str, Any]:
+    """Generate the play dataset (skipped when a complete one with the same id exists)."""
+    started = time.perf_counter()
+    run_dir = prepare(cfg)
+    if cfg.dataset is not None:
+        load_play_data(cfg.preset, cfg.dataset_ref())  # validates it
+        info = {"dataset_id": cfg.dataset, "external": True}
+    else:
+        info = collect(cfg.collect, cfg.preset.family, progress=cfg.progress)
+        verb = "found" if info["skipped"] else "wrote"
+        made = (f", generated in {info['generation_seconds']:.1f} s"
+                if "generation_seconds" in info else "")
+        console.print(f"collect: {verb} {info['dataset_id']} ({info['episodes']} episodes, "
+                      f"{info['steps']} steps{made}) at {info['path']}")
+    write_json(run_dir.file("dataset.json"), info)
+    finish(cfg, run_dir, "collect", started, dataset_id=info["dataset_id"])
+    return info
+
+
+def run_pretrain(cfg: Config) -> dict[str, Any]:
+    """Stage 1, then the closed-loop check on held-out demonstrations."""
+    started = time.perf_counter()
+    run_dir = prepare(cfg)
+    require(cfg, run_dir, "collect", "pretrain")
+    data = load_play_data(cfg.preset, cfg.dataset_ref())
+    pcfg = replace(cfg.pretrain, seed=cfg.seed)
+    summary = pretrain(pcfg, data.episodes, data.feature_names, run_dir, resume=cfg.resume,
+                       progress=cfg.progress)
+    model = skill_model(run_dir)
+    _, held_out = split_by_trajectory(data.episodes, pcfg.val_fraction, pcfg.seed)
+    closed = closed_loop_check(
+        model, held_out,
+        env_factory=lambda n, steps: make_env(cfg.preset, n, cfg.seed, play=True,
+                                              max_episode_steps=steps),
+        # Data without expert labels (e.g. D4RL/kitchen/mixed-v2): name the env's subtasks.
+        subtask_names=data.subtask_names or FAMILY_SUBTASKS[cfg.preset.family],
+    )
+    console.print(f"pretrain: codes used {summary.get('codes_used', '?')}/{pcfg.num_skills}, "
+                  f"closed-loop reproduction {closed['reproduction_rate']}")
+    report = {"dataset_id": data.dataset_id, "summary": summary, "closed_loop": closed}
+    write_json(run_dir.file("pretrain.json"), report)
+    finish(cfg, run_dir, "pretrain", started)
+    return report
+
+
+def run_train(cfg: Config) -> dict[str, Any]:
+    """Stage 2: discrete SAC on the tree policy."""
+    started = time.perf_counter()
+    run_dir = prepare(cfg)
+    require(cfg, run_dir, "pretrain", "train")
+    model = skill_model(run_dir)
+    result = train(replace(cfg.train, seed=cfg.seed), model,
+                   lambda n, seed: make_env(cfg.preset, n, seed), run_dir, resume=cfg.resume,
+                   progress=cfg.progress)
+    write_json(run_dir.file("train.json"), result)
+    finish(cfg, run_dir, "train", started)
+    return result
+
+
+def run_distill(cfg: Config) -> dict[str, Any]:
+    """Stage 3: roll out the policy, fit the D and DC+D CARTs (and DC+D+DAgger), measure
+    fidelity."""
+    started = time.perf_counter()
+    run_dir = prepare(cfg)
+    require(cfg, run_dir, "train", "distill")
+    model = skill_model(run_dir)
+    tree, codebook = policy(run_dir)
+    dcfg = replace(cfg.distill, seed=cfg.seed)
+    data = rollout_high_level(cfg, model, tree, codebook, dcfg.episodes, cfg.seed + 20_000)
+    save_tensors(run_dir.checkpoints / "distill_rollouts.safetensors", {
+        "states": data.states, "labels": data.labels, "trajectory_ids": data.trajectory_ids,
+        "completed": data.completed, "policy_probs": data.policy_probs,
+    })
+    obs_dim = model.config.obs_dim
+    feature_names = list(model.config.feature_names or [f"x{i}" for i in range(obs_dim)])
+    skill_names = [f"skill {k}" for k in range(len(codebook))]
+    reports = {}
+    best = int(data.completed.max()) if data.n_trajectories else 0
+
+    def tree_rollout(distilled: Any, r: int) -> Any:
+        return rollout_high_level(cfg, model, tree, codebook, dcfg.dagger_episodes,
+                                  cfg.seed + 30_000 + 1_000 * r, actor=distilled.predict)
+
+    # One cleaning threshold for DC+D and DC+D+DAgger. Too few roll-outs passing the paper's
+    # (an undertrained policy): lower it until enough do, and say so on the console and in the
+    # report (`dc_threshold_used`).
+    dc = dcfg.dc_threshold
+    if dc is not None:
+        dc = effective_dc_threshold(data.completed, dc, dcfg.dc_min_fraction)
+        if dc != dcfg.dc_threshold:
+            passing = int(np.sum(data.completed > dcfg.dc_threshold))
+            console.print(f"[yellow]distill DC+D: {passing} of {data.n_trajectories} roll-outs "
+                          f"completed more than {dcfg.dc_threshold} subtasks (best {best}, "
+                          f"dc_min_fraction {dcfg.dc_min_fraction}); keeping those that "
+                          f"completed more than {dc}[/yellow]")
+    fitted: dict[str, Any] = {}
+    for name, slug in variants(cfg):
+        threshold = None if name == "D" else dc
+        vcfg = replace(dcfg, dc_threshold=threshold)
+        if (name, slug) == DAGGER_VARIANT:  # DAgger starts from the DC+D tree just fitted
+            distilled, report = distill_with_dagger(data, feature_names, skill_names, vcfg,
+                                                    tree_rollout, start=fitted["DC+D"])
+        else:
+            distilled, report = fit_distilled_tree(data, feature_names, skill_names, vcfg)
+        fitted[name] = (distilled, report)
+        distilled.save(run_dir.checkpoints / f"{slug}.json")
+        report["dc_threshold_used"] = threshold
+        reports[name] = report
+        kept = (f", kept round {report['dagger_selected_round']} of {dcfg.dagger_rounds}"
+                if "dagger_selected_round" in report else "")
+        console.print(f"distill {name}: {report['n_leaves']} leaves, depth {report['depth']}, "
+                      f"held-out fidelity {report['fidelity']}{kept}")
+    out = {"rollout_acs_mean": float(np.mean(data.completed)), "trajectories": data.n_trajectories,
+           "variants": reports}
+    write_json(run_dir.file("distill.json"), out)
+    finish(cfg, run_dir, "distill", started)
+    return out
+
+
+def run_evaluate(cfg: Config) -> dict[str, Any]:
+    """Evaluate every policy on the same start states; write results.json and results.md."""
+    started = time.perf_counter()
+    run_dir = prepare(cfg)
+    require(cfg, run_dir, "distill", "evaluate")
+    rows = evaluate_run(cfg, run_dir)
+    tasks = cfg.preset.tasks
+    title = f"{cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
+    table = results_table(rows, tasks, title)
+    results = {"env": cfg.preset.env_id, "tasks": list(tasks), "seed": cfg.seed,
+               "dataset_id": cfg.dataset_ref(), "episodes": cfg.evaluate.episodes,
+               "rows": [r.to_dict() for r in rows]}
+    write_json(run_dir.file("results.json"), results)
+    write_text(run_dir.file("results.md"), table)
+    console.print(table)
+    finish(cfg, run_dir, "evaluate", started)
+    return results
+
+
+def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
+    """Every policy of a trained run on the same start states (`PolicyResult` rows); writes
+    nothing, so a finished run can be re-examined without touching it."""
+
+    model = skill_model(run_dir)
+    tree, codebook = policy(run_dir)
+    distilled = distilled_trees(cfg, run_dir)
+    ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
+    seed = cfg.seed + ecfg.seed_offset
+    env = make_env(cfg.preset, ecfg.num_envs, seed)
+    prior_codebook = model.codebook.detach()
+    policies = [
+        ("Prior (reference)", tree_selector(model.prior, model.normalize_obs, "sample",
+                                            np.random.default_rng(seed)),
+         prior_codebook, model.prior.num_leaves),
+        ("SkillTree", tree_selector(tree, model.normalize_obs, "sample",
+                                    np.random.default_rng(seed)), codebook, tree.num_leaves),
+        ("SkillTree (greedy)", tree_selector(tree, model.normalize_obs, "argmax"), codebook,
+         tree.num_leaves),
+        ("SkillTree (hard)", tree_selector(tree, model.normalize_obs, "hard"), codebook,
+         tree.num_leaves),
+    ]
+    for name, dt in distilled.items():
+        policies.append((f"SkillTree {name}", dt.predict, codebook, dt.n_leaves))
+    return [evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
+                            leaves) for name, select, cb, leaves in policies]
+
+
+def run_explain(cfg: Config) -> dict[str, Any]:
+    """Figures and text: the tree, the skill x subtask matrix, a timeline, decision paths."""
+    started = time.perf_counter()
+    run_dir = prepare(cfg)
+    require(cfg, run_dir, "distill", "explain")
+    model = skill_model(run_dir)
+    tree, codebook = policy(run_dir)
+    distilled = distilled_trees(cfg, run_dir)
+    xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
+    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, cfg.seed + 30_000, play=True)
+    subtasks = list(play_env.subtasks)
+    k = len(codebook)
+
+    matrix = skill_subtask_matrix(play_env, model.decode, codebook, xcfg.episodes_per_skill, h,
+                                  cfg.seed + 30_000)
+    data = load_play_data(cfg.preset, cfg.dataset_ref())
+    counts = demonstrator_label_counts(model, data.episodes, len(subtasks), xcfg.label_windows)
+    descriptions = describe_skills(matrix, subtasks, counts)
+    plot_skill_subtask_matrix(matrix, [f"skill {i}" for i in range(k)], subtasks,
+                              fig / "skill_subtask_matrix")
+
+    for name, slug in variants(cfg):
+        plot_distilled_tree(distilled[name], fig / f"tree_{slug}", descriptions)
+        write_text(fig / f"tree_{slug}.txt", tree_rules_text(distilled[name]))
+
+    # The timeline and decision paths explain the last (most refined) tree that was fitted.
+    explained = variants(cfg)[-1][0]
+    explained_tree = distilled[explained]
+    episode = record_episode(make_env(cfg.preset, 1, cfg.seed + 40_000), model.decode, codebook,
+                             explained_tree.predict, h, cfg.seed + 40_000)
+    plot_skill_timeline(episode.skills, episode.completions, k, fig / "skill_timeline",
+                        descriptions)
+
+    if xcfg.states_file is not None:
+        states = load_states_file(xcfg.states_file, model.config.obs_dim)
+        source = str(xcfg.states_file)
+    else:
+        states, source = episode.states, f"the recorded {explained} episode"
+    lines = [f"Decision paths of the {explained} tree for states from {source}.", ""]
+    for i, s in enumerate(states[: xcfg.max_path_states]):
+        lines.append(f"state {i}:")
+        lines += [f"  {line}" for line in decision_path_text(explained_tree, s, descriptions)]
+        lines.append("")
+    write_text(fig / "decision_paths.txt", "\n".join(lines))
+    soft = tree.explain(model.normalize_obs(torch.as_tensor(states[0], dtype=torch.float32)))
+
+    out = {"skill_descriptions": descriptions, "skill_subtask_matrix": matrix,
+           "subtasks": subtasks, "label_counts": counts,
+           "timeline": {"skills": episode.skills, "completions": episode.completions,
+                        "num_completed": episode.num_completed},
+           "soft_tree_path_of_first_state": soft,
+           "figures": sorted(p.name for p in fig.iterdir())}
+    write_json(run_dir.file("explain.json"), out)
+    for i, d in enumerate(descriptions):
+        console.print(f"skill {i:2d}: {d}")
+    finish(cfg, run_dir, "explain", started)
+    return out
