@@ -7,9 +7,13 @@ every stage of one run agrees on it. User errors print one line and exit with st
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import sys
+import typing
 from collections.abc import Sequence
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 
 # OpenMP threads that spin while waiting thrash when the other core is busy; passive waiting
@@ -21,6 +25,7 @@ from rich.console import Console  # noqa: E402
 
 from skilltree.baselines.runner import run_baseline  # noqa: E402
 from skilltree.config import Config, build_config, load_override_file  # noqa: E402
+from skilltree.config.run import suggest, validate_config  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.pipeline import run_all, run_stage  # noqa: E402
 from skilltree.sweep import SweepConfig, run_sweep  # noqa: E402
@@ -75,8 +80,81 @@ def _prescan(args: Sequence[str], flag: str) -> str | None:
     return value
 
 
+def _flags(cls: type, prefix: str = "--") -> dict[str, tuple[typing.Any, bool]]:
+    """Every flag of dataclass `cls` (hyphenated, as tyro spells them) -> (annotation, takes a
+    value); a bool field `x` is the two flags `--x` and `--no-x` (`--section.no-x`)."""
+    hints = typing.get_type_hints(cls, localns={"Path": Path})
+    out: dict[str, tuple[typing.Any, bool]] = {}
+    for f in fields(cls):
+        name, hint = f.name.replace("_", "-"), hints[f.name]
+        if is_dataclass(hint):
+            out.update(_flags(hint, f"{prefix}{name}."))
+        elif hint is bool:
+            out[f"{prefix}{name}"] = out[f"{prefix}no-{name}"] = (bool, False)
+        else:
+            out[f"{prefix}{name}"] = (hint, True)
+    return out
+
+
+def _check_value(flag: str, text: str, hint: typing.Any) -> None:
+    """Refuse a flag value that cannot become the field's type, in one line (tyro would print
+    a multi-line box)."""
+    args = typing.get_args(hint)
+    if type(None) in args and text == "None":
+        return
+    kinds = [a for a in args if a is not type(None)] if args else [hint]
+    if typing.get_origin(hint) is typing.Literal:
+        if text not in [str(a) for a in args]:
+            raise SkillTreeError(f"{flag}: {text!r} is not one of {', '.join(map(str, args))}")
+        return
+    for kind, convert, what in ((int, int, "an integer"), (float, float, "a number")):
+        if kind in kinds and not any(k in kinds for k in (str, Path)):
+            try:
+                convert(text)
+            except ValueError:
+                raise SkillTreeError(f"{flag}: expected {what}, got {text!r}") from None
+            return
+
+
+def check_flags(command: str, args: Sequence[str]) -> None:
+    """Refuse an unknown flag (with the closest known one) or a value of the wrong type."""
+    known = _flags(Config)
+    args = list(args)
+    i = 0
+    while i < len(args):
+        flag, eq, value = args[i].partition("=")
+        i += 1
+        if not flag.startswith("-"):
+            continue  # a further value of a list flag; tyro checks those
+        name = flag.replace("_", "-")
+        if name not in known:
+            raise SkillTreeError(f"unknown option '{flag}'" + suggest(
+                name, known, listing=f" (`skilltree {command} --help` lists the options)"))
+        hint, takes_value = known[name]
+        if not takes_value:
+            continue
+        if not eq:
+            if i >= len(args) or args[i].startswith("--"):
+                raise SkillTreeError(f"{flag}: missing value")
+            value = args[i]
+            i += 1
+        _check_value(flag, value, hint)
+
+
+def _one_line_tyro_error(text: str) -> str:
+    """The first line of tyro's boxed error message, without the box."""
+    for line in text.splitlines():
+        line = line.strip(" │╭╮╰╯─").strip()
+        if line and not line.startswith(("Unrecognized options ", "Value error", "Parsing error")):
+            return line
+    return "cannot parse the command line"
+
+
 def parse_config(command: str, args: Sequence[str]) -> Config:
-    """Build the layered Config for `command` from preset, budget, override file and flags."""
+    """Build the layered Config for `command` from preset, budget, override file and flags,
+    and check it (unknown keys, types, ranges) before anything runs."""
+    if not any(a in ("-h", "--help") for a in args):
+        check_flags(command, args)
     file_overrides = {}
     cfg_file = _prescan(args, "--config")
     if cfg_file is not None:
@@ -85,14 +163,18 @@ def parse_config(command: str, args: Sequence[str]) -> Config:
         env=_prescan(args, "--env") or file_overrides.get("env", "minikitchen-mkbl"),
         budget=_prescan(args, "--budget") or file_overrides.get("budget", "default"),
         file_overrides=file_overrides,
+        source=str(cfg_file) if cfg_file is not None else "config",
     )
-    return tyro.cli(
-        Config,
-        default=default,
-        args=list(args),
-        prog=f"skilltree {command}",
-        description=COMMANDS[command],
-    )
+    errors = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(errors):
+            cfg = tyro.cli(Config, default=default, args=list(args), prog=f"skilltree {command}",
+                           description=COMMANDS[command])
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            raise
+        raise SkillTreeError(_one_line_tyro_error(errors.getvalue())) from None
+    return validate_config(cfg)
 
 
 def _run_baseline(cfg: Config) -> None:
@@ -159,6 +241,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         _dispatch(command, config)
     except SkillTreeError as exc:
         console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    except OSError as exc:  # disk full, permission denied, ... outside the atomic writers
+        where = f"{exc.filename}: " if exc.filename else ""
+        console.print(f"error: {where}{exc.strerror or exc}", markup=False, soft_wrap=True)
         return 1
     except KeyboardInterrupt:
         console.print("interrupted: rerun with --resume to continue from the last checkpoint")

@@ -2,7 +2,8 @@
 
 Every artifact a user may load or share is JSON or safetensors, written to a temporary name in
 the same directory and renamed into place, so a killed process never leaves a half-written file
-that looks complete. Loading never executes code from the file.
+that looks complete. A write that fails (disk full, permission denied) leaves the previous file
+as it was and raises `ArtifactError` naming the file. Loading never executes code from the file.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.numpy import load_file as _np_load_file
 from safetensors.numpy import save_file as _np_save_file
 from safetensors.torch import load_file as _torch_load_file
@@ -41,45 +43,78 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
+class WriteError(ArtifactError, OSError):
+    """A failed artifact write (also an `OSError`, so callers that tolerate I/O errors still
+    do); its message names the file and says the previous version is unchanged."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+def _write_error(path: Path, exc: BaseException) -> WriteError:
+    reason = getattr(exc, "strerror", None) or " ".join(str(exc).split())
+    return WriteError(f"{path}: cannot write it ({reason}); the previous version, if any, "
+                      "is unchanged")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path next to `path`; rename it onto `path` only if the block succeeds."""
+    """Yield a temporary path next to `path`; rename it onto `path` only if the block succeeds.
+
+    An `OSError` of the write (the block, the temporary file or the rename) becomes an
+    `ArtifactError` naming `path`; `path` itself is untouched unless the rename happened."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise _write_error(path, exc) from exc
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
-        if tmp_path.exists():  # mkstemp creates 0600; artifacts are meant to be shared
-            os.chmod(tmp_path, 0o666 & ~_umask())
-        os.replace(tmp_path, path)
+        try:
+            yield tmp_path
+            if tmp_path.exists():  # mkstemp creates 0600; artifacts are meant to be shared
+                os.chmod(tmp_path, 0o666 & ~_umask())
+            os.replace(tmp_path, path)
+        except OSError as exc:
+            raise _write_error(path, exc) from exc
         _fsync_dir(path.parent)
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        with contextlib.suppress(OSError):
+            tmp_path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary directory next to `path`; move it onto `path` only if the block succeeds.
 
-    An existing `path` is replaced. Used for datasets, which are directories.
-    """
+    An existing `path` is replaced. Used for datasets, which are directories. An `OSError`
+    becomes an `ArtifactError` naming `path`, as in `atomic_path`."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
-        yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp creates 0700
-        if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    except OSError as exc:
+        raise _write_error(path, exc) from exc
+    try:
+        try:
+            yield tmp
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp creates 0700
+            if path.exists():
+                old = path.with_name(f".{path.name}.old")
+                shutil.rmtree(old, ignore_errors=True)
+                os.replace(path, old)
+                try:
+                    os.replace(tmp, path)
+                except OSError:
+                    os.replace(old, path)  # put the previous version back
+                    raise
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, path)
+        except OSError as exc:
+            raise _write_error(path, exc) from exc
         _fsync_dir(path.parent)
     finally:
         if tmp.exists():
@@ -137,11 +172,16 @@ def save_tensors(
     tensors = dict(tensors)
     meta = {str(k): str(v) for k, v in (metadata or {}).items()}
     with atomic_path(path) as tmp:
-        if tensors and all(isinstance(v, np.ndarray) for v in tensors.values()):
-            _np_save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(tmp), meta)
-        else:
-            clean = {k: torch.as_tensor(v).detach().cpu().contiguous() for k, v in tensors.items()}
-            _torch_save_file(clean, str(tmp), meta)
+        try:
+            if tensors and all(isinstance(v, np.ndarray) for v in tensors.values()):
+                _np_save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(tmp),
+                              meta)
+            else:
+                clean = {k: torch.as_tensor(v).detach().cpu().contiguous()
+                         for k, v in tensors.items()}
+                _torch_save_file(clean, str(tmp), meta)
+        except SafetensorError as exc:  # its I/O errors (e.g. disk full) are not OSErrors
+            raise _write_error(Path(path), exc) from exc
 
 
 def load_tensors(path: str | os.PathLike[str], as_numpy: bool = False) -> dict[str, Any]:

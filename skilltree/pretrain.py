@@ -654,13 +654,13 @@ def closed_loop_check(
         }
         for j, name in enumerate(names)
     }
-    full = np.all(skill_done | ~demo_done, axis=1)
+    full = np.all(skill_done | ~demo_done, axis=1)[demo_done.any(1)]  # 0 of 0 is no success
     return {
         "episodes": n,
         "demo_completions": int(wanted),
         "reproduced_completions": int(hit),
         "reproduction_rate": float(hit / wanted) if wanted else None,
-        "episodes_fully_reproduced": float(full.mean()),
+        "episodes_fully_reproduced": float(full.mean()) if full.size else None,
         "extra_completions": int((skill_done & ~demo_done).sum()),
         "per_subtask": per_subtask,
         "rate_by_completion_order": by_order,

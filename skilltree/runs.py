@@ -11,21 +11,77 @@ A run directory `runs/<name>/` holds everything one pipeline run produced::
     results.json     evaluation results; results.md the same as a table
 
 Each stage marks itself finished by writing `<stage>.done.json` holding a fingerprint of the
-configuration it ran with, so a later stage (or `skilltree run`) can tell a finished artifact from
-a stale one produced under another configuration.
+configuration it ran with and the size and SHA-256 of the final artifacts it wrote, so a later
+stage (or `skilltree run`) can tell a finished artifact from a stale one produced under another
+configuration, or from one damaged since (which is then re-made, never trusted).
+
+A process writing a run directory holds its lock (`RunDir.lock()`): an advisory `flock` on
+`.lock`, whose content names the holder (pid, host, command). A second process is refused with
+that name; a lock file left by a process that died (the kernel drops its `flock`) is taken over
+with a note, so a killed run never needs manual cleanup before `--resume`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
+import hashlib
+import json
 import os
+import socket
+import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
+
+LOCK_NAME = ".lock"
+"""The lock file of a run directory (empty while no process holds it)."""
+
+
+class RunLockedError(ArtifactError):
+    """Another live process holds the run directory's lock."""
+
+
+_HELD: dict[Path, list[int]] = {}
+"""Locks this process holds: resolved run directory -> [pid, fd, depth]. The pid tells a forked
+child (which inherits the dict but not the right to write) from its parent."""
+
+
+def _holder_text(fd: int) -> dict[str, Any] | None:
+    """The holder recorded in an open lock file, or None when it is empty or unreadable."""
+    try:
+        raw = os.pread(fd, 4096, 0)
+        info = json.loads(raw.decode()) if raw.strip() else None
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) else None
+
+
+def _describe(info: Mapping[str, Any] | None) -> str:
+    if not info:
+        return "another process (no holder recorded)"
+    since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(info.get("time", 0))))
+    return (f"pid {info.get('pid')} on {info.get('host')} (`{info.get('command')}`, "
+            f"since {since})")
+
+
+def _alive(pid: int) -> bool:
+    """Whether `pid` names a running (not zombie) process on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    with contextlib.suppress(OSError):
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[0] != "Z"
+    return True
 
 
 class RunDir:
@@ -37,9 +93,87 @@ class RunDir:
         self.figures = self.path / "figures"
 
     def create(self) -> RunDir:
+        """Make the directory tree; refuse (`RunLockedError`) if another process holds its lock."""
         for p in (self.path, self.checkpoints, self.figures):
             p.mkdir(parents=True, exist_ok=True)
+        self.check_unlocked()
         return self
+
+    # -- the lock -------------------------------------------------------------------------------
+    @property
+    def lock_path(self) -> Path:
+        return self.path / LOCK_NAME
+
+    def _held_here(self) -> list[int] | None:
+        held = _HELD.get(self.path.resolve())
+        return held if held is not None and held[0] == os.getpid() else None
+
+    def check_unlocked(self) -> None:
+        """Raise `RunLockedError` if a process other than this one holds the lock."""
+        if self._held_here() is not None or not self.lock_path.exists():
+            return
+        try:
+            fd = os.open(self.lock_path, os.O_RDONLY)
+        except FileNotFoundError:
+            return
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise self._locked_error(fd) from None
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    def _locked_error(self, fd: int) -> RunLockedError:
+        return RunLockedError(
+            f"{self.path}: in use by {_describe(_holder_text(fd))}; wait for it to finish or "
+            "stop it, then rerun (with --resume to continue its work)")
+
+    @contextlib.contextmanager
+    def lock(self, command: str | None = None) -> Iterator[RunDir]:
+        """Hold the run directory's lock for the block (re-entrant within one process).
+
+        Raises `RunLockedError` naming the holder's pid, host and command if another process
+        holds it. A lock file that still names a holder whose `flock` is gone (the process
+        died) is taken over, with a note on stderr."""
+        held = self._held_here()
+        if held is not None:
+            held[2] += 1
+            try:
+                yield self
+            finally:
+                held[2] -= 1
+            return
+        self.path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            error = self._locked_error(fd)
+            os.close(fd)
+            raise error from None
+        previous = _holder_text(fd)
+        if previous is not None:
+            same_host = previous.get("host") == socket.gethostname()
+            state = ("is no longer running" if same_host and not _alive(int(previous.get("pid", 0)))
+                     else "no longer holds it")
+            print(f"note: {self.path}: taking over the lock left by {_describe(previous)}, "
+                  f"which {state}", file=sys.stderr)
+        me = {"pid": os.getpid(), "host": socket.gethostname(),
+              "command": command or " ".join(["skilltree", *sys.argv[1:]]), "time": time.time()}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(me) + "\n").encode(), 0)
+        key = self.path.resolve()
+        _HELD[key] = [os.getpid(), fd, 1]
+        try:
+            yield self
+        finally:
+            del _HELD[key]
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, 0)  # empty = released cleanly; the file itself stays
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
 
     def file(self, name: str) -> Path:
         return self.path / name
@@ -48,18 +182,57 @@ class RunDir:
     def done_marker(self, stage: str) -> Path:
         return self.path / f"{stage}.done.json"
 
-    def mark_done(self, stage: str, config_fingerprint: str, **extra: Any) -> None:
+    def mark_done(self, stage: str, config_fingerprint: str,
+                  artifacts: Sequence[str | os.PathLike[str]] = (), **extra: Any) -> None:
+        """Record `stage` as finished, with the size and SHA-256 of each of its `artifacts`
+        (paths inside the run directory), so a damaged one is later noticed (`damaged`)."""
+        sums = {}
+        for a in artifacts:
+            path = Path(a)
+            sums[path.relative_to(self.path).as_posix() if path.is_absolute()
+                 else path.as_posix()] = _file_sum(path if path.is_absolute()
+                                                   else self.path / path)
         write_json(
             self.done_marker(stage),
-            {"stage": stage, "fingerprint": config_fingerprint, "time": time.time(), **extra},
+            {"stage": stage, "fingerprint": config_fingerprint, "time": time.time(),
+             **({"artifacts": sums} if sums else {}), **extra},
         )
 
-    def is_done(self, stage: str, config_fingerprint: str) -> bool:
-        """True if `stage` finished here under the same configuration fingerprint."""
+    def damaged(self, stage: str) -> list[str]:
+        """The recorded final artifacts of `stage` that are missing or changed since it
+        finished, as `path (why)`; empty when all read back as written (or none is recorded)."""
+        info = self._marker(stage)
+        out = []
+        for rel, want in ((info or {}).get("artifacts") or {}).items():
+            path = self.path / rel
+            if not path.exists():
+                out.append(f"{path} (missing)")
+                continue
+            got = _file_sum(path)
+            if got["bytes"] != want.get("bytes"):
+                out.append(f"{path} ({got['bytes']} bytes, {want.get('bytes')} when written)")
+            elif got["sha256"] != want.get("sha256"):
+                out.append(f"{path} (content differs from when it was written)")
+        return out
+
+    def _marker(self, stage: str) -> dict[str, Any] | None:
+        """The done marker's content, or None if it is absent or unreadable."""
         marker = self.done_marker(stage)
         if not marker.exists():
+            return None
+        try:
+            info = read_json(marker)
+        except ArtifactError:
+            return None
+        return info if isinstance(info, dict) else None
+
+    def is_done(self, stage: str, config_fingerprint: str) -> bool:
+        """True if `stage` finished here under the same configuration fingerprint and its
+        recorded artifacts read back as written (a damaged one means: run the stage again)."""
+        info = self._marker(stage)
+        if info is None or info.get("fingerprint") != config_fingerprint:
             return False
-        return read_json(marker).get("fingerprint") == config_fingerprint
+        return not self.damaged(stage)
 
     def require_done(self, stage: str, config_fingerprint: str, needed_by: str) -> dict[str, Any]:
         """Return the marker of a finished upstream stage, or raise a one-line `ArtifactError`."""
@@ -76,7 +249,20 @@ class RunDir:
                 f"(fingerprint {info.get('fingerprint')} != {config_fingerprint}); rerun `{stage}` "
                 f"or use another --run-name"
             )
+        damaged = self.damaged(stage)
+        if damaged:
+            raise ArtifactError(
+                f"{damaged[0]}: `{stage}`'s artifact is damaged; rerun `skilltree {stage}` "
+                f"(or `skilltree run`) to make it again")
         return info
+
+
+def _file_sum(path: Path) -> dict[str, Any]:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
 
 
 class MetricsLogger:

@@ -56,6 +56,7 @@ from skilltree.baselines.spirl import (
 from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, fit_mlp_prior
 from skilltree.config import Config, config_from_dict
 from skilltree.config.baselines import BASELINES, TITLES, BaselineConfig
+from skilltree.config.run import validate_config
 from skilltree.envs.factory import load_play_data, make_env
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
@@ -163,8 +164,9 @@ def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
     if key not in BASELINES:
         raise SkillTreeError(f"unknown baseline '{name}'; valid: {', '.join(BASELINES)}")
     bcfg = baselines if baselines is not None else baseline_config(cfg)
+    validate_config(cfg)
     run = _make_run(cfg, bcfg, key)
-    with torch_threads(bcfg.num_threads):
+    with run.run_dir.lock(), torch_threads(bcfg.num_threads):
         run.run_dir.create()
         write_json(run.run_dir.file("config.json"), run.cfg.to_dict())
         write_json(run.run_dir.file("baseline.json"),

@@ -9,7 +9,9 @@ optional JSON/YAML file (`--config file.yaml`, nested like `Config`), then comma
 from __future__ import annotations
 
 import copy
+import difflib
 import json
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -171,16 +173,25 @@ def apply_overrides(obj: Any, overrides: dict[str, Any], where: str = "config") 
     hints = typing.get_type_hints(type(obj), localns={"Path": Path})
     changes: dict[str, Any] = {}
     for key, value in overrides.items():
-        key = key.replace("-", "_")
+        key = str(key).replace("-", "_")
         if key not in by_name:
-            valid = ", ".join(by_name)
-            raise SkillTreeError(f"{where}: unknown field '{key}' (valid: {valid})")
+            raise SkillTreeError(f"{where}: unknown field '{key}'{suggest(key, by_name)}")
         current = getattr(obj, key)
         if is_dataclass(current):
             changes[key] = apply_overrides(current, value, f"{where}.{key}")
         else:
             changes[key] = _coerce(value, hints[key], f"{where}.{key}")
     return replace(obj, **changes)
+
+
+def suggest(name: str, valid: typing.Iterable[str], listing: str | None = None) -> str:
+    """`; did you mean 'x'?` for the closest valid name (difflib), else `listing` (default:
+    the valid names)."""
+    valid = list(valid)
+    close = difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
+    if close:
+        return f"; did you mean '{close[0]}'?"
+    return f" (valid: {', '.join(valid)})" if listing is None else listing
 
 
 def load_override_file(path: str | Path) -> dict[str, Any]:
@@ -218,17 +229,126 @@ def build_config(
     env: str = "minikitchen-mkbl",
     budget: str = "default",
     file_overrides: dict[str, Any] | None = None,
+    source: str = "config",
 ) -> Config:
-    """The defaults for `env` and `budget`, with a file's overrides on top (CLI flags come last)."""
+    """The defaults for `env` and `budget`, with a file's overrides on top (CLI flags come last).
+
+    `source` names the overrides in error messages (the file's path)."""
     file_overrides = dict(file_overrides or {})
     env = file_overrides.pop("env", env)
     budget = file_overrides.pop("budget", budget)
     preset = resolve_preset(env)
-    layers = deep_merge(preset.overrides, resolve_budget(budget))
-    layers = deep_merge(layers, file_overrides)
-    return apply_overrides(Config(env=env, budget=budget), layers)
+    base = apply_overrides(Config(env=env, budget=budget),
+                           deep_merge(preset.overrides, resolve_budget(budget)))
+    return apply_overrides(base, file_overrides, where=source)
 
 
 def config_from_dict(d: dict[str, Any]) -> Config:
     """Rebuild a `Config` from `Config.to_dict()` output (e.g. a run's config.json)."""
     return apply_overrides(Config(), d)
+
+
+# -- ranges and cross-field rules, checked once every layer is applied ---------------------------
+
+_AT_LEAST_1 = (
+    "collect.episodes", "collect.workers",
+    "pretrain.steps", "pretrain.batch_size", "pretrain.latent_dim", "pretrain.horizon",
+    "pretrain.encoder_hidden", "pretrain.decoder_hidden", "pretrain.decoder_layers",
+    "pretrain.prior_depth", "pretrain.dead_after", "pretrain.val_windows", "pretrain.log_every",
+    "pretrain.eval_every", "pretrain.checkpoint_every", "pretrain.num_threads",
+    "train.num_envs", "train.skill_horizon", "train.batch_size", "train.replay_capacity",
+    "train.critic_hidden", "train.critic_layers", "train.critic_embed_dim",
+    "train.critic_code_hidden", "train.eval_every", "train.eval_episodes",
+    "train.checkpoint_every", "train.log_every", "train.num_threads",
+    "evaluate.episodes", "evaluate.num_envs",
+    "explain.episodes_per_skill", "explain.label_windows",
+    "baselines.num_threads", "baselines.spirl.prior_hidden", "baselines.spirl.prior_layers",
+    "baselines.vq_spirl.prior_hidden", "baselines.vq_spirl.prior_layers",
+    "baselines.vq_spirl.prior_batch_size", "baselines.bc_sac.hidden", "baselines.bc_sac.layers",
+    "baselines.bc_sac.batch_size", "baselines.cart.episodes", "baselines.cart.max_depth",
+    "baselines.cart.min_samples_leaf",
+)
+"""Sizes, counts and intervals: at least 1."""
+_NOT_NEGATIVE = (
+    "seed", "collect.seed", "collect.noise", "pretrain.decoder_steps", "pretrain.prior_refit_steps",
+    "pretrain.beta", "pretrain.revive_noise", "train.total_env_steps", "train.delta",
+    "train.warmup_transitions", "train.updates_per_step", "train.codebook_lr",
+    "train.codebook_radius", "explain.max_path_states", "baselines.spirl.kl_weight",
+    "baselines.spirl.delta", "baselines.vq_spirl.delta", "baselines.vq_spirl.prior_steps",
+    "baselines.bc_sac.steps", "baselines.bc_sac.updates_per_step",
+)
+"""Budgets, weights and rates that may be 0 (off) but not negative."""
+_POSITIVE = (
+    "pretrain.lr", "pretrain.obs_clip", "pretrain.prior_refit_lr", "train.policy_lr",
+    "train.router_lr", "train.critic_lr", "train.alpha_lr", "train.alpha_init",
+    "baselines.spirl.action_range", "baselines.vq_spirl.prior_lr", "baselines.bc_sac.lr",
+)
+"""Learning rates and scales: above 0."""
+_FRACTIONS = {
+    "pretrain.min_lr_fraction": (0.0, 1.0, "[0, 1]"),
+    "pretrain.val_fraction": (0.0, 1.0, "(0, 1)"),
+    "train.gamma": (0.0, 1.0, "[0, 1]"),
+    "train.tau": (0.0, 1.0, "(0, 1]"),
+    "baselines.bc_sac.gamma": (0.0, 1.0, "[0, 1]"),
+    "baselines.bc_sac.action_clip": (0.0, 1.0, "(0, 1)"),
+    "baselines.cart.heldout_fraction": (0.0, 1.0, "[0, 1)"),
+}
+"""Fractions with their interval (brackets: closed, parentheses: open)."""
+
+
+def _get(cfg: Config, path: str) -> Any:
+    value: Any = cfg
+    for part in path.split("."):
+        value = getattr(value, part)
+    return value
+
+
+def _in(value: float, lo: float, hi: float, interval: str) -> bool:
+    above = value >= lo if interval[0] == "[" else value > lo
+    below = value <= hi if interval[-1] == "]" else value < hi
+    return above and below
+
+
+def config_problems(cfg: Config) -> list[str]:
+    """Every out-of-range value and cross-field inconsistency of `cfg`, one phrase each."""
+    problems = []
+    for path in _AT_LEAST_1:
+        v = _get(cfg, path)
+        if v is not None and v < 1:
+            problems.append(f"{path} must be >= 1, got {v}")
+    for path in _NOT_NEGATIVE:
+        v = _get(cfg, path)
+        if v is not None and (v < 0 or (isinstance(v, float) and math.isnan(v))):
+            problems.append(f"{path} must be >= 0, got {v}")
+    for path in _POSITIVE:
+        v = _get(cfg, path)
+        if v is not None and not v > 0:
+            problems.append(f"{path} must be > 0, got {v}")
+    for path, (lo, hi, interval) in _FRACTIONS.items():
+        v = _get(cfg, path)
+        if not _in(v, lo, hi, interval):
+            problems.append(f"{path} must be in {interval}, got {v}")
+    p, t = cfg.pretrain, cfg.train
+    if p.num_skills < 2:
+        problems.append(f"pretrain.num_skills (K) must be >= 2, got {p.num_skills}")
+    if p.decoder_steps > p.horizon:
+        problems.append(f"pretrain.decoder_steps must be <= pretrain.horizon ({p.horizon}), "
+                        f"got {p.decoder_steps}")
+    if t.skill_horizon != p.horizon:
+        problems.append(f"train.skill_horizon ({t.skill_horizon}) must equal pretrain.horizon "
+                        f"({p.horizon}), the skill model's horizon")
+    n_tasks = len(cfg.preset.tasks)
+    dc = cfg.distill.dc_threshold
+    if dc is not None and not 0 <= dc < n_tasks:
+        problems.append(f"distill.dc_threshold must be in 0..{n_tasks - 1} (trajectories that "
+                        f"completed MORE than it are kept; {cfg.preset.name} has {n_tasks} "
+                        f"subtasks) or None, got {dc}")
+    return problems
+
+
+def validate_config(cfg: Config) -> Config:
+    """`cfg` unchanged, or one `SkillTreeError` line listing every problem (before any work)."""
+    problems = config_problems(cfg)
+    if problems:
+        raise SkillTreeError("invalid configuration: " + "; ".join(problems))
+    return cfg

@@ -7,7 +7,9 @@ main_data.hdf5: episode 3: field 'observations': contains NaN at step 17` (on on
 
 The same checks run on in-memory episodes before they are written (`validate_episodes`) and on
 arrays read back from a file (`minari_io.load_dataset` calls `check_*` per field, then
-`validate_episode` on the assembled record).
+`validate_episode` on the assembled record). `check_fits_env` then compares a whole dataset with
+the environment a run will act in (widths, dtypes, bounds), so a dataset recorded elsewhere is
+refused when it is opened, not by a shape error after Stage 1.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from skilltree.errors import DatasetError
 
 __all__ = [
     "check_finite",
+    "check_fits_env",
     "check_space_shape",
     "dataset_error",
     "flat_dim",
@@ -205,3 +208,78 @@ def validate_episodes(
             episode, source=source, index=i, observation_space=observation_space,
             action_space=action_space, num_subtasks=num_subtasks,
         )
+
+
+BOUND_TOLERANCE = 1e-5
+"""Slack (absolute, and relative to the bound) before a value counts as out of a space's bounds:
+float32 rounding of an env's own clipped values must not be refused."""
+
+
+def _space_dtype(space: gym.Space | None, key: str = "observation") -> np.dtype | None:
+    """The dtype a dataset's recorded space stores (a Dict's `key` entry), if it has one."""
+    if isinstance(space, gym.spaces.Dict):
+        space = space.spaces.get(key)
+    return None if space is None or space.dtype is None else np.dtype(space.dtype)
+
+
+def _check_bounds(episodes: Sequence[Episode], attr: str, space: gym.spaces.Box, *, source: str,
+                  env_name: str, names: Sequence[str] | None) -> None:
+    low = np.asarray(space.low, dtype=np.float64).reshape(-1)
+    high = np.asarray(space.high, dtype=np.float64).reshape(-1)
+    slack_lo = BOUND_TOLERANCE * (1 + np.abs(np.where(np.isfinite(low), low, 0)))
+    slack_hi = BOUND_TOLERANCE * (1 + np.abs(np.where(np.isfinite(high), high, 0)))
+    for i, ep in enumerate(episodes):
+        values = np.asarray(getattr(ep, attr), dtype=np.float64)
+        bad = (values < low - slack_lo) | (values > high + slack_hi)
+        if not bad.any():
+            continue
+        step, j = (int(k) for k in np.argwhere(bad)[0])
+        value = values[step, j]
+        side, bound = ("below", low[j]) if value < low[j] else ("above", high[j])
+        feature = f"feature {j}" + (f" ({names[j]})" if names is not None and j < len(names)
+                                    else "")
+        raise dataset_error(source, i, attr, (
+            f"{value:.6g} at step {step}, {feature}, is {side} the bound {bound:.6g} of "
+            f"{env_name}'s {attr[:-1]} space"))
+
+
+def check_fits_env(
+    episodes: Sequence[Episode],
+    *,
+    source: str,
+    env_name: str,
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    stored_observation_space: gym.Space | None = None,
+    stored_action_space: gym.Space | None = None,
+    feature_names: Sequence[str] | None = None,
+) -> None:
+    """Refuse a dataset the environment `env_name` cannot replay, with a one-line error.
+
+    Checks, in order, for every episode: the observation and action widths against the env's
+    spaces (flattened), then the dtypes the dataset recorded (`stored_*_space`, from its
+    metadata: an integer or boolean space for a float env is refused), then every observation
+    and action against the env's Box bounds (with `BOUND_TOLERANCE`). `episodes` are the
+    dataset's, in the env's observation layout (after any documented adaptation).
+    """
+    for i, ep in enumerate(episodes):
+        for attr, space in (("observations", observation_space), ("actions", action_space)):
+            got, want = np.asarray(getattr(ep, attr)).shape[1], flat_dim(space)
+            if got != want:
+                raise dataset_error(source, i, attr, (
+                    f"{got} features per step, expected {want} from {env_name}'s "
+                    f"{attr[:-1]} space"))
+    for attr, stored, space in (("observations", stored_observation_space, observation_space),
+                                ("actions", stored_action_space, action_space)):
+        got, want = _space_dtype(stored), _space_dtype(space)
+        if got is not None and want is not None and np.issubdtype(want, np.floating) \
+                and not np.issubdtype(got, np.floating):
+            raise dataset_error(source, None, attr, (
+                f"recorded with dtype {got} ({type(stored).__name__} space), {env_name} "
+                f"expects {want}"))
+    if isinstance(observation_space, gym.spaces.Box):
+        _check_bounds(episodes, "observations", observation_space, source=source,
+                      env_name=env_name, names=feature_names)
+    if isinstance(action_space, gym.spaces.Box):
+        _check_bounds(episodes, "actions", action_space, source=source, env_name=env_name,
+                      names=None)

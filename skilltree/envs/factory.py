@@ -1,19 +1,26 @@
 """Environments and datasets for a preset: the one place that maps a family to its code.
 
 `make_env` builds the batched environment every stage steps (the preset's task, or its
-task-free play variant); `load_play_data` opens the dataset a run learns from and puts its
-observations in the layout of the preset's environment (`adapt_dataset`). A new environment
-family is added here and in `skilltree.config.presets`.
+task-free play variant); `load_play_data` opens the dataset a run learns from, puts its
+observations in the layout of the preset's environment (`adapt_dataset`) and checks it against
+that environment's spaces (`env_spaces`). A new environment family is added here and in
+`skilltree.config.presets`.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
+
+import gymnasium as gym
+from minari.serialization import deserialize_space
 
 from skilltree.config.presets import EnvPreset
 from skilltree.data.minari_io import OfflineDataset, load_dataset
-from skilltree.envs.minikitchen import BatchedMiniKitchen
+from skilltree.data.validate import check_fits_env, dataset_error
+from skilltree.envs.minikitchen import BatchedMiniKitchen, MiniKitchenEnv
 from skilltree.errors import SkillTreeError
 
 
@@ -74,8 +81,41 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
     )
 
 
+def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
+    """(observation space, action space) of one env of the preset's family, in the layout the
+    stages use (the play env: the task does not change the spaces)."""
+    if preset.family == "minikitchen":
+        env = MiniKitchenEnv()
+    elif preset.family == "kitchen":
+        env = _kitchen_module(preset).FrankaKitchenEnv((), obs_layout="named")
+    else:
+        raise SkillTreeError(f"no environment for family '{preset.family}'")
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def _stored_space(data: OfflineDataset, key: str, source: str) -> gym.Space | None:
+    if key not in data.metadata:
+        return None
+    try:
+        return deserialize_space(data.metadata[key])
+    except Exception as exc:  # minari raises several types for unknown or malformed spaces
+        raise dataset_error(source, field=key, problem=f"not a readable space ({exc!r})") from None
+
+
+def _display(path: Path) -> str:
+    try:
+        return os.path.relpath(path) if path.is_relative_to(Path.cwd()) else str(path)
+    except ValueError:
+        return str(path)
+
+
 def load_play_data(preset: EnvPreset, dataset_ref: str) -> OfflineDataset:
-    """Open and validate the dataset `dataset_ref` (Minari id or path) for `preset`."""
+    """Open the dataset `dataset_ref` (Minari id or path) for `preset` and refuse, in one
+    line, one its environment cannot replay: widths, dtypes and bounds of observations (after
+    `adapt_dataset`) and actions against the play env's spaces (`check_fits_env`)."""
     try:
         data = load_dataset(dataset_ref)
     except FileNotFoundError:
@@ -83,4 +123,14 @@ def load_play_data(preset: EnvPreset, dataset_ref: str) -> OfflineDataset:
             f"dataset '{dataset_ref}' not found under the dataset root; run "
             f"`skilltree collect --env {preset.name}` first (or pass --dataset ID_OR_PATH)"
         ) from None
-    return adapt_dataset(preset, data)
+    data = adapt_dataset(preset, data)
+    obs_space, act_space = env_spaces(preset)
+    data_file = _display(data.path / "data" / "main_data.hdf5")
+    check_fits_env(
+        data.episodes, source=f"{data_file} (for --env {preset.name})",
+        env_name=preset.play_env_id, observation_space=obs_space, action_space=act_space,
+        stored_observation_space=_stored_space(data, "observation_space", data_file),
+        stored_action_space=_stored_space(data, "action_space", data_file),
+        feature_names=data.feature_names,
+    )
+    return data

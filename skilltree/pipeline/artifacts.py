@@ -4,6 +4,7 @@ the artifacts one stage leaves for the next."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -14,7 +15,7 @@ from skilltree.io import write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pretrain import FINAL_MODEL_NAME
-from skilltree.rl.sac import load_trained_policy
+from skilltree.rl.sac import load_trained_policy, policy_paths
 from skilltree.runs import RunDir
 
 VARIANTS = (("D", "distilled_D"), ("DC+D", "distilled_DCD"))
@@ -43,9 +44,32 @@ def require(cfg: Config, run_dir: RunDir, stage: str, needed_by: str) -> None:
     run_dir.require_done(stage, cfg.stage_fingerprint(stage), needed_by)
 
 
+def stage_artifacts(cfg: Config, run_dir: RunDir, stage: str) -> list[Path]:
+    """The final artifacts of `stage` that later stages (or people) read: their checksums go
+    into the stage's done marker, so a damaged one makes the stage run again."""
+    ck = run_dir.checkpoints
+    if stage == "collect":
+        return [run_dir.file("dataset.json")]
+    if stage == "pretrain":
+        return [ck / f"{FINAL_MODEL_NAME}.safetensors", ck / f"{FINAL_MODEL_NAME}.json",
+                run_dir.file("pretrain.json")]
+    if stage == "train":
+        return [*policy_paths(run_dir), run_dir.file("train.json")]
+    if stage == "distill":
+        return [ck / "distill_rollouts.safetensors",
+                *(ck / f"{slug}.json" for _, slug in variants(cfg)), run_dir.file("distill.json")]
+    if stage == "evaluate":
+        return [run_dir.file("results.json"), run_dir.file("results.md")]
+    if stage == "explain":
+        return [run_dir.file("explain.json"), *sorted(p for p in run_dir.figures.iterdir()
+                                                      if p.is_file())]
+    raise KeyError(stage)
+
+
 def finish(cfg: Config, run_dir: RunDir, stage: str, started: float, **extra: Any) -> None:
-    """Mark `stage` done with its fingerprint and wall time (from `started`)."""
+    """Mark `stage` done with its fingerprint, its artifacts' checksums and its wall time."""
     run_dir.mark_done(stage, cfg.stage_fingerprint(stage),
+                      artifacts=stage_artifacts(cfg, run_dir, stage),
                       seconds=time.perf_counter() - started, **extra)
 
 

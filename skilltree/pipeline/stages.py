@@ -56,6 +56,11 @@ from skilltree.subtasks import FAMILY_SUBTASKS
 console = Console()
 
 
+def percent(rate: float | None, why_none: str) -> str:
+    """A rate as people read it: `85.0%`, or `n/a (why_none)` when there was nothing to count."""
+    return f"n/a ({why_none})" if rate is None else f"{100 * rate:.1f}%"
+
+
 def run_collect(cfg: Config) -> dict[str, Any]:
     """Generate the play dataset (skipped when a complete one with the same id exists)."""
     started = time.perf_counter()
@@ -93,8 +98,13 @@ def run_pretrain(cfg: Config) -> dict[str, Any]:
         # Data without expert labels (e.g. D4RL/kitchen/mixed-v2): name the env's subtasks.
         subtask_names=data.subtask_names or FAMILY_SUBTASKS[cfg.preset.family],
     )
-    console.print(f"pretrain: codes used {summary.get('codes_used', '?')}/{pcfg.num_skills}, "
-                  f"closed-loop reproduction {closed['reproduction_rate']}")
+    used = summary.get("codes_used")
+    console.print(f"pretrain: codes used {'?' if used is None else int(used)}/{pcfg.num_skills}, "
+                  "closed-loop reproduction "
+                  + percent(closed["reproduction_rate"],
+                            "the held-out demonstrations complete no subtask")
+                  + f" ({closed['reproduced_completions']} of {closed['demo_completions']} "
+                  "subtask completions)")
     report = {"dataset_id": data.dataset_id, "summary": summary, "closed_loop": closed}
     write_json(run_dir.file("pretrain.json"), report)
     finish(cfg, run_dir, "pretrain", started)
@@ -167,7 +177,9 @@ def run_distill(cfg: Config) -> dict[str, Any]:
         kept = (f", kept round {report['dagger_selected_round']} of {dcfg.dagger_rounds}"
                 if "dagger_selected_round" in report else "")
         console.print(f"distill {name}: {report['n_leaves']} leaves, depth {report['depth']}, "
-                      f"held-out fidelity {report['fidelity']}{kept}")
+                      "held-out fidelity "
+                      + percent(report["fidelity"], "no held-out trajectory to measure it on")
+                      + kept)
     out = {"rollout_acs_mean": float(np.mean(data.completed)), "trajectories": data.n_trajectories,
            "variants": reports}
     write_json(run_dir.file("distill.json"), out)
