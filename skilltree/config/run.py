@@ -165,22 +165,29 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     return value
 
 
-def apply_overrides(obj: Any, overrides: dict[str, Any], where: str = "config") -> Any:
-    """Return a copy of dataclass `obj` with nested `overrides` applied; unknown keys are errors."""
+def apply_overrides(obj: Any, overrides: dict[str, Any], where: str = "config",
+                    prefix: str = "") -> Any:
+    """Return a copy of dataclass `obj` with nested `overrides` applied; unknown keys are errors.
+
+    Errors read `<where>: <key path>: <problem>`, `where` naming the source (a file's path)."""
     if not isinstance(overrides, dict):
-        raise SkillTreeError(f"{where}: expected a mapping, got {type(overrides).__name__}")
+        what = f"{prefix[:-1]}: " if prefix else ""
+        raise SkillTreeError(f"{where}: {what}expected a mapping, got "
+                             f"{type(overrides).__name__}")
     by_name = {f.name: f for f in fields(obj)}
     hints = typing.get_type_hints(type(obj), localns={"Path": Path})
     changes: dict[str, Any] = {}
     for key, value in overrides.items():
         key = str(key).replace("-", "_")
         if key not in by_name:
-            raise SkillTreeError(f"{where}: unknown field '{key}'{suggest(key, by_name)}")
+            section = f"{prefix[:-1]}: " if prefix else ""
+            raise SkillTreeError(f"{where}: {section}unknown field '{key}'"
+                                 f"{suggest(key, by_name)}")
         current = getattr(obj, key)
         if is_dataclass(current):
-            changes[key] = apply_overrides(current, value, f"{where}.{key}")
+            changes[key] = apply_overrides(current, value, where, f"{prefix}{key}.")
         else:
-            changes[key] = _coerce(value, hints[key], f"{where}.{key}")
+            changes[key] = _coerce(value, hints[key], f"{where}: {prefix}{key}")
     return replace(obj, **changes)
 
 

@@ -40,7 +40,7 @@ def test_json_override_file(tmp_path):
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        ({"train": {"deltaa": 1.0}}, "unknown field 'deltaa'"),
+        ({"train": {"deltaa": 1.0}}, "train: unknown field 'deltaa'; did you mean 'delta'"),
         ({"train": {"num_envs": "many"}}, "expected an integer"),
         ({"train": {"num_envs": 2.5}}, "expected an integer"),
         ({"progress": "yes"}, "expected true/false"),
