@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 # OpenMP threads that spin while waiting thrash when the other core is busy; passive waiting
@@ -21,8 +22,10 @@ from rich.console import Console  # noqa: E402
 
 from skilltree.baselines.runner import run_baseline  # noqa: E402
 from skilltree.config import Config, build_config, load_override_file  # noqa: E402
+from skilltree.config.presets import PRESETS, resolve_preset  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.pipeline import run_all, run_stage  # noqa: E402
+from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 from skilltree.sweep import SweepConfig, run_sweep  # noqa: E402
 
 console = Console(stderr=True)
@@ -37,8 +40,9 @@ COMMANDS: dict[str, str] = {
     "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",
     "baseline": "A paper baseline (spirl, vq-spirl, bc-sac, cart) on the same data and budget.",
     "sweep": "Methods x seeds x environments in parallel (local pool or Ray); Table 1 and curves.",
+    "tasks": "List each environment family's subtasks (for --tasks) and the presets' tasks.",
 }
-STANDALONE = {"sweep"}
+STANDALONE = {"sweep", "tasks"}
 """Commands that take their own configuration rather than one run's `Config`."""
 
 
@@ -86,13 +90,15 @@ def parse_config(command: str, args: Sequence[str]) -> Config:
         budget=_prescan(args, "--budget") or file_overrides.get("budget", "default"),
         file_overrides=file_overrides,
     )
-    return tyro.cli(
+    cfg = tyro.cli(
         Config,
         default=default,
         args=list(args),
         prog=f"skilltree {command}",
         description=COMMANDS[command],
     )
+    cfg.preset  # noqa: B018 (an unknown --env or --tasks fails here, before any work)
+    return cfg
 
 
 def _run_baseline(cfg: Config) -> None:
@@ -135,6 +141,32 @@ def _sweep(args: Sequence[str]) -> int:
     return 1 if report["counts"]["failed"] else 0
 
 
+@dataclass
+class TasksArgs:
+    """`skilltree tasks`: what `--tasks` accepts."""
+
+    env: str | None = None
+    """A preset or family (e.g. kitchen); default: every family."""
+
+
+def _tasks(args: Sequence[str]) -> int:
+    opts = tyro.cli(TasksArgs, args=list(args), prog="skilltree tasks",
+                    description=COMMANDS["tasks"])
+    try:
+        families = ([resolve_preset(opts.env).family] if opts.env is not None
+                    else list(FAMILY_SUBTASKS))
+    except SkillTreeError as exc:
+        console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    for family in families:
+        print(f"{family}: {', '.join(FAMILY_SUBTASKS[family])}")
+        for name, preset in PRESETS.items():
+            if preset.family == family:
+                print(f"  --env {name}: {' -> '.join(preset.tasks)}")
+    print('any ordered subset works, e.g. --tasks "kettle,light switch,slide cabinet"')
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -147,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if command == "sweep":
         return _sweep(rest)
+    if command == "tasks":
+        return _tasks(rest)
     if command == "baseline":  # `skilltree baseline NAME [OPTIONS]` = `--method NAME`
         if rest and not rest[0].startswith("-"):
             rest = ["--method", rest[0], *rest[1:]]

@@ -107,3 +107,33 @@ def test_dagger_rounds_zero_fits_only_the_papers_two_trees():
     assert [name for name, _ in variants(cfg)] == ["D", "DC+D", "DC+D+DAgger"]
     paper = apply_overrides(cfg, {"distill": {"dagger_rounds": 0}})
     assert [name for name, _ in variants(paper)] == ["D", "DC+D"]
+
+
+def test_a_custom_task_reuses_the_skills_of_another_task(tiny_run):
+    """An order no preset has, on the same data and seed: Stage 1 is copied, not retrained."""
+    root, _, first = tiny_run
+    tasks = "kettle,light switch,slide cabinet"
+    args = ["run", "--budget", "tiny", "--tasks", tasks, "--runs-root", str(root / "runs"),
+            "--no-progress"]
+    assert main(args) == 0
+    run = root / "runs" / "minikitchen-kettle+light_switch+slide_cabinet-seed0-tiny"
+    marker = json.loads((run / "pretrain.done.json").read_text())
+    assert marker["reused_from"] == str(first)
+    assert not (run / "checkpoints" / "pretrain").exists()  # no Stage-1 training happened
+    metrics = (run / "metrics.csv").read_text().splitlines()
+    assert not any(line.startswith("pretrain,") for line in metrics)
+    same = (run / "checkpoints/skill_model.safetensors").read_bytes()
+    assert same == (first / "checkpoints/skill_model.safetensors").read_bytes()
+    results = json.loads((run / "results.json").read_text())
+    assert results["tasks"] == ["kettle", "light switch", "slide cabinet"]
+    assert results["env"] == "MiniKitchen-v0"
+    assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"])
+
+
+def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):
+    args = ["run", "--budget", "tiny", "--tasks", "kettle,light swich",
+            "--runs-root", str(tmp_path / "runs")]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "light swich" in err and "did you mean 'light switch'" in err
+    assert not (tmp_path / "runs").exists()

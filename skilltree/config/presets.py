@@ -8,11 +8,12 @@ is what the README's numbers use, `tiny` is a smoke test that finishes in second
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import difflib
+from dataclasses import dataclass, replace
 from typing import Any
 
 from skilltree.errors import SkillTreeError
-from skilltree.subtasks import MKBL, MLSH
+from skilltree.subtasks import FAMILY_SUBTASKS, MKBL, MLSH
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,26 @@ def resolve_preset(name: str) -> EnvPreset:
         valid = ", ".join(sorted([*PRESETS, *ALIASES]))
         raise SkillTreeError(f"unknown --env '{name}'; valid presets: {valid}")
     return PRESETS[key]
+
+
+def with_tasks(preset: EnvPreset, tasks: tuple[str, ...]) -> EnvPreset:
+    """`preset` evaluated on another ordered task of its family (any ordered subset of the
+    family's subtasks), on the family's task-configurable env id and under its own name."""
+    known = FAMILY_SUBTASKS[preset.family]
+    unknown = [t for t in tasks if t not in known]
+    if unknown:
+        close = {u: difflib.get_close_matches(u, known, n=1) for u in unknown}
+        hints = "; ".join(f"'{u}'" + (f" (did you mean '{c[0]}'?)" if c else "")
+                          for u, c in close.items())
+        raise SkillTreeError(f"--tasks: not a {preset.family} subtask: {hints}; "
+                             f"known: {', '.join(known)}")
+    if not tasks:
+        raise SkillTreeError("--tasks: name at least one subtask")
+    if len(set(tasks)) != len(tasks):
+        raise SkillTreeError(f"--tasks: a subtask is repeated in {list(tasks)}")
+    slug = "+".join(t.replace(" ", "_") for t in tasks)
+    return replace(preset, name=f"{preset.family}-{slug}", env_id=preset.play_env_id,
+                   tasks=tasks)
 
 
 def resolve_budget(name: str) -> dict[str, dict[str, Any]]:

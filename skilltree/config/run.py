@@ -22,7 +22,7 @@ from skilltree.config.collect import CollectConfig
 from skilltree.config.distill import DistillConfig
 from skilltree.config.evaluate import EvaluateConfig
 from skilltree.config.explain import ExplainConfig
-from skilltree.config.presets import EnvPreset, resolve_budget, resolve_preset
+from skilltree.config.presets import EnvPreset, resolve_budget, resolve_preset, with_tasks
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.config.train import TrainConfig
 from skilltree.errors import SkillTreeError
@@ -38,10 +38,15 @@ class Config:
     (minikitchen = minikitchen-mkbl, kitchen = kitchen-mkbl; Kitchen needs the extra)."""
     budget: str = "default"
     """Named compute budget: tiny (smoke test), small (minutes), default (the full preset)."""
+    tasks: tuple[str, ...] | None = None
+    """Ordered subtasks of the evaluation task, e.g. --tasks "kettle,light switch,slide cabinet"
+    (any ordered subset of the family's subtasks; `skilltree tasks --env ENV` lists them);
+    default: the preset's task. Stage 1 does not depend on it, so skills are reused."""
     seed: int = 0
     """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
     run_name: str | None = field(default=None, metadata=EXECUTION)
-    """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`)."""
+    """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`), with a
+    custom task `<family>-<task>-seed<seed>`."""
     runs_root: Path = field(default=Path("runs"), metadata=EXECUTION)
     """Folder holding run directories."""
     dataset: str | None = None
@@ -52,6 +57,11 @@ class Config:
     """Continue an interrupted stage from its last checkpoint instead of starting it afresh."""
     progress: bool = field(default=True, metadata=EXECUTION)
     """Show progress bars."""
+    reuse_skills: bool = field(default=True, metadata=EXECUTION)
+    """Copy a finished Stage 1 of the same dataset, seed and Stage-1 settings (found under
+    `skill_cache`) instead of training it again, e.g. for a second task on the same data."""
+    skill_cache: Path | None = field(default=None, metadata=EXECUTION)
+    """Folder searched, up to three levels deep, for such a Stage 1; default runs_root."""
     method: Literal["skilltree", "spirl", "vq-spirl", "bc-sac", "cart"] = "skilltree"
     """What `skilltree run` trains: SkillTree, or one of the paper's baselines (same data,
     env-step budget and evaluation; its run directory is this run's name + `-<method>`)."""
@@ -70,9 +80,18 @@ class Config:
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
     """The baselines' own settings (SPiRL, VQ-SPiRL, BC+SAC, CART); the rest is shared."""
 
+    def __post_init__(self) -> None:
+        if self.tasks is not None:  # "a,b" from the command line is two subtasks
+            self.tasks = tuple(t.strip() for item in self.tasks for t in str(item).split(",")
+                               if t.strip())
+
     @property
     def preset(self) -> EnvPreset:
-        return resolve_preset(self.env)
+        """The environment preset, with `tasks` (when given) as its evaluation task."""
+        preset = resolve_preset(self.env)
+        if self.tasks is None or tuple(self.tasks) == preset.tasks:
+            return preset
+        return with_tasks(preset, tuple(self.tasks))
 
     @property
     def run_dir_path(self) -> Path:
@@ -98,6 +117,8 @@ class Config:
             parts["seed"] = self.seed
         if "train" in upto:
             parts["env"] = self.preset.name
+            if self.preset.tasks != resolve_preset(self.env).tasks:
+                parts["tasks"] = list(self.preset.tasks)
         for s in upto:
             if s == "collect" and self.dataset is not None:
                 continue  # an external dataset is identified by its id alone

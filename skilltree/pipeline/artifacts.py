@@ -3,14 +3,16 @@ the artifacts one stage leaves for the next."""
 
 from __future__ import annotations
 
+import shutil
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
 
 from skilltree.config import Config
 from skilltree.distill import DistilledTree
-from skilltree.io import write_json
+from skilltree.io import atomic_path, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pretrain import FINAL_MODEL_NAME
@@ -47,6 +49,36 @@ def finish(cfg: Config, run_dir: RunDir, stage: str, started: float, **extra: An
     """Mark `stage` done with its fingerprint and wall time (from `started`)."""
     run_dir.mark_done(stage, cfg.stage_fingerprint(stage),
                       seconds=time.perf_counter() - started, **extra)
+
+
+SKILL_FILES = (f"{FINAL_MODEL_NAME}.safetensors", f"{FINAL_MODEL_NAME}.json")
+"""What a finished Stage 1 leaves in `checkpoints/` for the later stages."""
+
+
+def find_reusable_skills(cfg: Config) -> RunDir | None:
+    """Another run directory whose Stage 1 finished under this run's Stage-1 fingerprint (same
+    dataset, seed and pretrain settings; the task plays no part), with its skill files."""
+    if not cfg.reuse_skills:
+        return None
+    root = Path(cfg.skill_cache if cfg.skill_cache is not None else cfg.runs_root)
+    fp, own = cfg.stage_fingerprint("pretrain"), Path(cfg.run_dir_path).resolve()
+    for pattern in ("*/pretrain.done.json", "*/*/pretrain.done.json", "*/*/*/pretrain.done.json"):
+        for marker in sorted(root.glob(pattern)):
+            candidate = RunDir(marker.parent)
+            if (candidate.path.resolve() != own and candidate.is_done("pretrain", fp)
+                    and all((candidate.checkpoints / f).exists() for f in SKILL_FILES)
+                    and candidate.file("pretrain.json").exists()):
+                return candidate
+    return None
+
+
+def copy_skills(source: RunDir, run_dir: RunDir) -> None:
+    """Copy `source`'s final skill model and Stage-1 report into `run_dir`, each atomically."""
+    pairs = [(source.checkpoints / f, run_dir.checkpoints / f) for f in SKILL_FILES]
+    pairs.append((source.file("pretrain.json"), run_dir.file("pretrain.json")))
+    for src, dst in pairs:
+        with atomic_path(dst) as tmp:
+            shutil.copyfile(src, tmp)
 
 
 def skill_model(run_dir: RunDir) -> SkillModel:

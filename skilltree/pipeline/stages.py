@@ -35,9 +35,11 @@ from skilltree.explain.skills import (
     plot_skill_timeline,
 )
 from skilltree.explain.tree_plot import plot_distilled_tree, tree_rules_text
-from skilltree.io import save_tensors, write_json, write_text
+from skilltree.io import read_json, save_tensors, write_json, write_text
 from skilltree.pipeline.artifacts import (
     DAGGER_VARIANT,
+    copy_skills,
+    find_reusable_skills,
     finish,
     policy,
     prepare,
@@ -76,10 +78,18 @@ def run_collect(cfg: Config) -> dict[str, Any]:
 
 
 def run_pretrain(cfg: Config) -> dict[str, Any]:
-    """Stage 1, then the closed-loop check on held-out demonstrations."""
+    """Stage 1, then the closed-loop check on held-out demonstrations; or, when another run
+    finished the same Stage 1 (`find_reusable_skills`), a copy of its skills and report."""
     started = time.perf_counter()
     run_dir = prepare(cfg)
     require(cfg, run_dir, "collect", "pretrain")
+    source = find_reusable_skills(cfg)
+    if source is not None:
+        copy_skills(source, run_dir)
+        console.print(f"pretrain: reused the skills of {source.path} (same dataset, seed and "
+                      "Stage-1 settings)")
+        finish(cfg, run_dir, "pretrain", started, reused_from=str(source.path))
+        return read_json(run_dir.file("pretrain.json"))
     data = load_play_data(cfg.preset, cfg.dataset_ref())
     pcfg = replace(cfg.pretrain, seed=cfg.seed)
     summary = pretrain(pcfg, data.episodes, data.feature_names, run_dir, resume=cfg.resume,
