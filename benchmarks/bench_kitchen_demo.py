@@ -19,8 +19,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from skilltree.envs.franka import DEFAULT_NOISE, generate_kitchen_play_results  # noqa: E402
 from skilltree.envs.kitchen import SUBTASKS  # noqa: E402
-from skilltree.envs.kitchen_expert import DEFAULT_NOISE, generate_kitchen_play_results  # noqa: E402
 from skilltree.io import write_json  # noqa: E402
 
 

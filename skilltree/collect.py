@@ -6,7 +6,7 @@ dataset. The expert's subtask label at each step is stored for later checks of w
 skills mean; it is never used for training.
 
 Families: `minikitchen` (the NumPy demonstrator, one process) and `kitchen` (Franka Kitchen's
-scripted IK experts, `skilltree.envs.kitchen_expert`, in `workers` processes; needs the `kitchen`
+scripted IK experts, `skilltree.envs.franka`, in `workers` processes; needs the `kitchen`
 extra). Both record on their task-free play env (`MiniKitchen-v0`, `Kitchen-v0`).
 """
 
@@ -115,12 +115,12 @@ def _collect_kitchen(
     at most ~400 measured), named observation layout (39 features).
     """
     try:
-        from skilltree.envs.kitchen import register_kitchen_envs
-        from skilltree.envs.kitchen_expert import (
+        from skilltree.envs.franka import (
             DEFAULT_NOISE,
             PLAY_MAX_STEPS,
             generate_kitchen_play_episodes,
         )
+        from skilltree.envs.kitchen import register_kitchen_envs
     except ImportError as exc:
         raise SkillTreeError(
             f"Franka Kitchen needs the `kitchen` extra (pip install -e '.[kitchen]'): {exc}"

@@ -11,6 +11,18 @@ import gymnasium  # noqa: E402
 import mujoco  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
+from skilltree.envs.franka import (  # noqa: E402
+    PHASES,
+    PREGRASP_TABLE,
+    ArmKinematics,
+    ExpertStyle,
+    KitchenExpert,
+    episode_seed,
+    generate_kitchen_play_episodes,
+    plan_subtask,
+    sample_play_subtasks,
+    track_plan,
+)
 from skilltree.envs.kitchen import (  # noqa: E402
     D4RL_FEATURES,
     GOALS,
@@ -24,18 +36,6 @@ from skilltree.envs.kitchen import (  # noqa: E402
     observation_from_raw,
     register_kitchen_envs,
     subtask_conditions,
-)
-from skilltree.envs.kitchen_expert import (  # noqa: E402
-    PHASES,
-    PREGRASP_TABLE,
-    ArmKinematics,
-    ExpertStyle,
-    KitchenExpert,
-    episode_seed,
-    generate_kitchen_play_episodes,
-    plan_subtask,
-    sample_play_subtasks,
-    track_plan,
 )
 from skilltree.errors import SkillTreeError  # noqa: E402
 
@@ -306,7 +306,7 @@ def test_batched_env_equals_single_envs():
 # -- experts ----------------------------------------------------------------------------------
 def test_pregrasp_table_matches_the_plans():
     """The frozen configurations still solve each subtask's nominal pre-grasp pose and keep
-    its whole plan trackable (regenerate with `python -m skilltree.envs.kitchen_expert`)."""
+    its whole plan trackable (regenerate with `benchmarks/kitchen_pregrasp_table.py`)."""
     env = FrankaKitchenEnv()
     scratch = mujoco.MjData(env.model)
     scratch.qpos[:] = env.initial_qpos

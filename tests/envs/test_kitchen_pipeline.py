@@ -24,8 +24,8 @@ from minari.data_collector import EpisodeBuffer  # noqa: E402
 from skilltree.collect import CollectConfig, collect  # noqa: E402
 from skilltree.config import build_config  # noqa: E402
 from skilltree.data.minari_io import load_dataset  # noqa: E402
+from skilltree.envs.franka import PLAY_MAX_STEPS  # noqa: E402
 from skilltree.envs.kitchen import NAMED_FEATURES, SUBTASKS, BatchedKitchenEnv  # noqa: E402
-from skilltree.envs.kitchen_expert import PLAY_MAX_STEPS  # noqa: E402
 from skilltree.envs.tasks import MKBL, MLSH  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.models.skill_model import SkillModel  # noqa: E402
