@@ -42,6 +42,8 @@ def main() -> None:
     env = FrankaKitchenEnv()
     try:
         table = choose_pregrasp_table(env.model, env.initial_qpos, restarts=args.restarts)
+    except RuntimeError as exc:  # no trackable candidate for some subtask
+        raise SystemExit(f"kitchen_pregrasp_table: {exc} with --restarts {args.restarts}") from None
     finally:
         env.close()
     print(format_table(table))
