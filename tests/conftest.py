@@ -34,3 +34,25 @@ def kill_after():
 
     wrap.Killed = Killed
     return wrap
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A finished `skilltree run --budget tiny` (MiniKitchen-MKBL, seed 0), shared by the
+    modules that inspect one: (root, the CLI args used, the run directory)."""
+    from skilltree.cli import main
+
+    root = tmp_path_factory.mktemp("e2e")
+    args = ["run", "--budget", "tiny", "--runs-root", str(root / "runs"), "--no-progress"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MINARI_DATASETS_PATH", str(root / "datasets"))
+        assert main(args) == 0
+    return root, args, root / "runs" / "minikitchen-mkbl-seed0-tiny"
+
+
+@pytest.fixture
+def tiny_datasets(tiny_run, monkeypatch):
+    """`tiny_run`, with MINARI_DATASETS_PATH pointing at its datasets for this test."""
+    root = tiny_run[0]
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root / "datasets"))
+    return tiny_run

@@ -22,17 +22,6 @@ EXPECTED = [
 ]
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("e2e")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("MINARI_DATASETS_PATH", str(root / "datasets"))
-    args = ["run", "--budget", "tiny", "--runs-root", str(root / "runs"), "--no-progress"]
-    assert main(args) == 0
-    yield root, args, root / "runs" / "minikitchen-mkbl-seed0-tiny"
-    mp.undo()
-
-
 def test_tiny_run_produces_every_artifact(tiny_run):
     _, _, run = tiny_run
     missing = [name for name in EXPECTED if not (run / name).exists()]
@@ -76,8 +65,8 @@ def test_distill_report_has_the_dagger_rounds_and_the_timeline_explains_that_tre
     assert paths.startswith("Decision paths of the DC+D+DAgger tree")
 
 
-def test_second_run_skips_finished_stages(tiny_run, capsys):
-    root, args, run = tiny_run
+def test_second_run_skips_finished_stages(tiny_datasets, capsys):
+    root, args, run = tiny_datasets
     before = {p: p.stat().st_mtime_ns for p in run.glob("checkpoints/*.json")}
     capsys.readouterr()
     assert main(args) == 0
@@ -109,9 +98,9 @@ def test_dagger_rounds_zero_fits_only_the_papers_two_trees():
     assert [name for name, _ in variants(paper)] == ["D", "DC+D"]
 
 
-def test_a_custom_task_reuses_the_skills_of_another_task(tiny_run):
+def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
     """An order no preset has, on the same data and seed: Stage 1 is copied, not retrained."""
-    root, _, first = tiny_run
+    root, _, first = tiny_datasets
     tasks = "kettle,light switch,slide cabinet"
     args = ["run", "--budget", "tiny", "--tasks", tasks, "--runs-root", str(root / "runs"),
             "--no-progress"]

@@ -19,7 +19,12 @@ from rich.console import Console
 from skilltree.collect import collect
 from skilltree.config import Config
 from skilltree.data.windows import split_by_trajectory
-from skilltree.distill import distill_with_dagger, effective_dc_threshold, fit_distilled_tree
+from skilltree.distill import (
+    DistilledTree,
+    distill_with_dagger,
+    effective_dc_threshold,
+    fit_distilled_tree,
+)
 from skilltree.envs.factory import load_play_data, make_env
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
 from skilltree.explain.paths import decision_path_text
@@ -36,6 +41,8 @@ from skilltree.explain.skills import (
 )
 from skilltree.explain.tree_plot import plot_distilled_tree, tree_rules_text
 from skilltree.io import read_json, save_tensors, write_json, write_text
+from skilltree.models.skill_model import SkillModel
+from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pipeline.artifacts import (
     DAGGER_VARIANT,
     copy_skills,
@@ -50,7 +57,7 @@ from skilltree.pipeline.artifacts import (
 from skilltree.pipeline.artifacts import distilled as distilled_trees
 from skilltree.pipeline.rollouts import rollout_high_level
 from skilltree.pretrain import closed_loop_check, pretrain
-from skilltree.rl.rollout import tree_selector
+from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import train
 from skilltree.runs import RunDir
 from skilltree.subtasks import FAMILY_SUBTASKS
@@ -204,21 +211,18 @@ def run_evaluate(cfg: Config) -> dict[str, Any]:
     return results
 
 
-def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
-    """Every policy of a trained run on the same start states (`PolicyResult` rows); writes
-    nothing, so a finished run can be re-examined without touching it."""
+EvalRow = tuple[str, Selector, torch.Tensor, int]
+"""(name, select(raw states) -> skills, codebook, leaves): one policy row of a run's table."""
 
-    model = skill_model(run_dir)
-    tree, codebook = policy(run_dir)
-    distilled = distilled_trees(cfg, run_dir)
-    ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
-    seed = cfg.seed + ecfg.seed_offset
-    env = make_env(cfg.preset, ecfg.num_envs, seed)
-    prior_codebook = model.codebook.detach()
-    policies = [
+
+def run_policies(cfg: Config, model: SkillModel, tree: SoftDecisionTree, codebook: torch.Tensor,
+                 distilled: dict[str, DistilledTree], seed: int) -> list[EvalRow]:
+    """Every policy of a trained run as the evaluation runs it; the sampled ones draw from
+    their own generator seeded with `seed`."""
+    rows: list[EvalRow] = [
         ("Prior (reference)", tree_selector(model.prior, model.normalize_obs, "sample",
                                             np.random.default_rng(seed)),
-         prior_codebook, model.prior.num_leaves),
+         model.codebook.detach(), model.prior.num_leaves),
         ("SkillTree", tree_selector(tree, model.normalize_obs, "sample",
                                     np.random.default_rng(seed)), codebook, tree.num_leaves),
         ("SkillTree (greedy)", tree_selector(tree, model.normalize_obs, "argmax"), codebook,
@@ -226,10 +230,24 @@ def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
         ("SkillTree (hard)", tree_selector(tree, model.normalize_obs, "hard"), codebook,
          tree.num_leaves),
     ]
-    for name, dt in distilled.items():
-        policies.append((f"SkillTree {name}", dt.predict, codebook, dt.n_leaves))
+    rows += [(f"SkillTree {name}", dt.predict, codebook, dt.n_leaves)
+             for name, dt in distilled.items()]
+    return rows
+
+
+def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
+    """Every policy of a trained run on the same start states (`PolicyResult` rows); writes
+    nothing, so a finished run can be re-examined without touching it."""
+    model = skill_model(run_dir)
+    tree, codebook = policy(run_dir)
+    distilled = distilled_trees(cfg, run_dir)
+    ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
+    seed = cfg.seed + ecfg.seed_offset
+    env = make_env(cfg.preset, ecfg.num_envs, seed)
     return [evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
-                            leaves) for name, select, cb, leaves in policies]
+                            leaves)
+            for name, select, cb, leaves in run_policies(cfg, model, tree, codebook, distilled,
+                                                         seed)]
 
 
 def run_explain(cfg: Config) -> dict[str, Any]:
