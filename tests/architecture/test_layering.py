@@ -22,7 +22,7 @@ LAYERS: list[list[str]] = [
     ["skilltree.config"],
     ["skilltree.io", "skilltree.checkpoint", "skilltree.errors", "skilltree.seeding",
      "skilltree.runs", "skilltree.fingerprint", "skilltree.progress", "skilltree.threads",
-     "skilltree.subtasks"],
+     "skilltree.subtasks", "skilltree.protocol"],
 ]
 """Top to bottom: a module may import its own layer or any layer below it."""
 
