@@ -131,7 +131,9 @@ def test_a_baseline_refuses_the_same_dataset(tmp_path, monkeypatch, capsys, wide
     (["--train.total-env-steps", "-5"], "train.total_env_steps must be >= 0, got -5"),
     (["--train.policy-lr", "-0.1"], "train.policy_lr must be > 0, got -0.1"),
     (["--train.gamma", "1.5"], "train.gamma must be in [0, 1], got 1.5"),
-    (["--distill.dc-threshold", "5"], "distill.dc_threshold must be in 0..3"),
+    (["--distill.dc-threshold", "5"], "distill.dc_threshold must be in 0..4"),
+    (["--tasks", "kettle,light swich"], "--tasks: not a minikitchen subtask: 'light swich' "
+                                        "(did you mean 'light switch'?)"),
     (["--pretrain.horizon", "5"],
      "train.skill_horizon (10) must equal pretrain.horizon (5), the skill model's horizon"),
 ])
@@ -149,7 +151,7 @@ def test_bad_flags_are_refused_in_one_line(tmp_path, capsys, args, expected):
     ({"train": 3}, "o.json: train: expected a mapping, got int"),
     ({"pretrain": {"horizon": 0}, "train": {"skill_horizon": 0}},
      "pretrain.horizon must be >= 1, got 0"),
-    ({"distill": {"dc_threshold": 9}}, "distill.dc_threshold must be in 0..3"),
+    ({"distill": {"dc_threshold": 9}}, "distill.dc_threshold must be in 0..4"),
 ])
 def test_bad_config_files_are_refused_in_one_line(tmp_path, capsys, content, expected):
     f = tmp_path / "o.json"
