@@ -2,28 +2,35 @@
 
 Importing this package registers every environment id with Gymnasium, using string entry points
 so that nothing heavy is imported until an environment is made. The Franka Kitchen ids are
-registered only when the `kitchen` extra (gymnasium-robotics) is installed.
+registered only when the `kitchen` extra (gymnasium-robotics) is installed, the OGBench ids
+(`Scene-*`, `Cube-*`) only when the `ogbench` extra is.
 """
 
 import importlib.util
 
 import gymnasium
 
-from skilltree.envs.tasks import MKBL, MLSH
+from skilltree.envs.tasks import CALVIN, CALVIN_START, MKBL, MLSH, OFFICE
 
 # The task tuples come from the light `tasks` module, so `import skilltree` does not import the
 # simulators. No max_episode_steps: each env truncates itself.
 MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": MKBL, "MiniKitchen-MLSH-v0": MLSH}
 KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": MKBL, "Kitchen-MLSH-v0": MLSH}
+SCENE_IDS = {"Scene-v0": (), "Scene-CALVIN-v0": {"tasks": CALVIN, "start": CALVIN_START}}
+CUBE_IDS = {"Cube-v0": (), "Cube-Office-v0": OFFICE}
 
 
-def register_ids(ids: dict[str, tuple[str, ...]], entry_point: str) -> None:
-    """Register each id with its ordered `tasks` (idempotent)."""
-    for env_id, tasks in ids.items():
+def register_ids(ids: dict[str, tuple[str, ...] | dict], entry_point: str) -> None:
+    """Register each id with its ordered `tasks`, or with a dict of env kwargs (idempotent)."""
+    for env_id, value in ids.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry_point, kwargs={"tasks": tasks})
+            kwargs = dict(value) if isinstance(value, dict) else {"tasks": value}
+            gymnasium.register(id=env_id, entry_point=entry_point, kwargs=kwargs)
 
 
 register_ids(MINIKITCHEN_IDS, "skilltree.envs.minikitchen:MiniKitchenEnv")
 if importlib.util.find_spec("gymnasium_robotics") is not None:
     register_ids(KITCHEN_IDS, "skilltree.envs.kitchen:FrankaKitchenEnv")
+if importlib.util.find_spec("ogbench") is not None:
+    register_ids(SCENE_IDS, "skilltree.envs.scene:SceneTaskEnv")
+    register_ids(CUBE_IDS, "skilltree.envs.cube:CubeTaskEnv")

@@ -37,6 +37,18 @@ MKBL: tuple[str, ...] = ("microwave", "kettle", "bottom burner", "light switch")
 """The paper's first ordered task."""
 MLSH: tuple[str, ...] = ("microwave", "light switch", "slide cabinet", "hinge cabinet")
 """The paper's second ordered task."""
+CALVIN: tuple[str, ...] = ("open drawer", "unlock window", "open window", "lock drawer")
+"""The CALVIN-like chain on OGBench `scene` (open drawer, light bulb, slider, LED; see
+`skilltree.envs.scene`)."""
+CALVIN_START: dict[str, float] = {
+    "drawer_unlocked": 1, "window_unlocked": 0, "drawer_pos": 0.0, "window_pos": 0.0,
+}
+"""Its start: drawer unlocked and closed, window locked and closed."""
+OFFICE: tuple[str, ...] = (
+    "put cube A in container A", "put cube B in container B", "put cube C in container C",
+)
+"""The Office-like chain on OGBench `cube` (each cube into its container, in order; see
+`skilltree.envs.cube`)."""
 
 
 def subtask_indices(subtasks: Sequence[str], tasks: Sequence[str]) -> np.ndarray:
