@@ -238,6 +238,17 @@ class CubeTaskEnv(ManipSpaceTaskEnv):
         return np.array([*best, 0.02])
 
 
+def subtask_start(name: str) -> dict[str, Any]:
+    """A start from which subtask `name` is feasible (for checking the oracle one subtask at a
+    time): the cubes in a row in front of the containers, the cube to take out in the next
+    cube's container."""
+    positions = [[0.34, -0.15, 0.02], [0.34, 0.0, 0.02], [0.34, 0.15, 0.02]]
+    if name in TAKE:
+        cube = CUBES.index(name.split()[2])
+        positions[cube] = [*CONTAINERS[CUBES[(cube + 1) % 3]], 0.02]
+    return {"cube_positions": positions}
+
+
 class BatchedCubeEnv(BatchedTaskEnv):
     """N `CubeTaskEnv`s behind the batched-env protocol (see `BatchedTaskEnv`)."""
 

@@ -301,6 +301,7 @@ class ManipSpaceTaskEnv(gymnasium.Env):
         qpos[self._arm_q], qvel[self._arm_v] = obs[0:6], obs[6:12]
         closure = float(np.clip(obs[17], 0.0, 1.0)) * DRIVER_RANGE
         qpos[self._grip_q] = [np.interp(closure, driver, linkage[:, j]) for j in range(8)]
+        qpos[self._grip_q[0]] = closure  # the closure feature is the right driver's angle
         extra = self._write_objects(qpos, obs[len(ROBOT_FEATURES):])
         self._write_sim_state(qpos, qvel, extra)
 
@@ -321,7 +322,7 @@ class ManipSpaceTaskEnv(gymnasium.Env):
                 scratch.ctrl[6] = 255.0 * command
                 mujoco.mj_step(self.model, scratch, nstep=100)
                 rows.append(scratch.qpos[self._grip_q].copy())
-            table = np.array(rows)
+            table = np.array([np.zeros(8), *rows])  # all zero: the model's open reference
             order = np.argsort(table[:, 0], kind="stable")
             _GRIPPER_TABLES[self.FAMILY] = (table[order, 0], table[order])
         return _GRIPPER_TABLES[self.FAMILY]

@@ -305,6 +305,26 @@ class SceneTaskEnv(ManipSpaceTaskEnv):
         }
 
 
+SUBTASK_STARTS: dict[str, dict[str, Any]] = {
+    "open drawer": {"drawer_unlocked": 1, "drawer_pos": 0.0},
+    "close drawer": {"drawer_unlocked": 1, "drawer_pos": -0.16},
+    "open window": {"window_unlocked": 1, "window_pos": 0.0},
+    "close window": {"window_unlocked": 1, "window_pos": 0.2},
+    "unlock drawer": {"drawer_unlocked": 0},
+    "lock drawer": {"drawer_unlocked": 1},
+    "unlock window": {"window_unlocked": 0},
+    "lock window": {"window_unlocked": 1},
+    "put cube in drawer": {"drawer_pos": -0.16, "cube_pos": [0.38, 0.05, 0.02]},
+    "take cube out of drawer": {"drawer_pos": -0.16, "cube_pos": list(DRAWER_INSIDE)},
+    "move cube forward": {"cube_pos": [0.30, 0.05, 0.02]},
+    "move cube back": {"cube_pos": [0.45, 0.05, 0.02]},
+    "move cube left": {"cube_pos": [0.38, -0.02, 0.02]},
+    "move cube right": {"cube_pos": [0.38, 0.15, 0.02]},
+}
+"""A start from which each subtask is feasible (for checking the oracles one subtask at a
+time); unspecified objects keep the random play start."""
+
+
 class BatchedSceneEnv(BatchedTaskEnv):
     """N `SceneTaskEnv`s behind the batched-env protocol (see `BatchedTaskEnv`).
 

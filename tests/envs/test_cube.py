@@ -1,0 +1,181 @@
+"""Office-like Cube family on OGBench `cube` and its oracle play data (the `ogbench` extra)."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ogbench")
+
+import gymnasium  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from skilltree.data.minari_io import load_dataset, write_dataset  # noqa: E402
+from skilltree.envs import CUBE_IDS  # noqa: E402
+from skilltree.envs.cube import (  # noqa: E402
+    CONTAINERS,
+    OFFICE,
+    SUBTASKS,
+    BatchedCubeEnv,
+    CubeTaskEnv,
+    subtask_start,
+)
+from skilltree.envs.ogbench_play import generate_cube_play_episodes, run_play_episode  # noqa: E402
+from skilltree.errors import SkillTreeError  # noqa: E402
+
+IDLE = np.zeros(5, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def office_env():
+    env = CubeTaskEnv(OFFICE)
+    yield env
+    env.close()
+
+
+def _move(env: CubeTaskEnv, cube: str, pos):
+    """Write a cube's position into the simulator (a scripted state change), one idle step."""
+    state = env.get_state()
+    adr = env.model.joint(f"object_joint_{'ABC'.index(cube)}").qposadr[0]
+    state["qpos"][adr : adr + 3] = pos
+    env.set_state(state)
+    return env.step(IDLE)
+
+
+def _in(container: str):
+    return [*CONTAINERS[container], 0.02]
+
+
+@pytest.mark.parametrize("env_id", list(CUBE_IDS))
+def test_env_checker_passes(env_id):
+    env = gymnasium.make(env_id).unwrapped
+    check_env(env, skip_render_check=True)
+    assert len(env.feature_names) == env.observation_space.shape[0] == 39
+    env.close()
+
+
+def test_registered_ids_and_subtasks():
+    assert gymnasium.spec("Cube-Office-v0").kwargs["tasks"] == OFFICE
+    assert gymnasium.spec("Cube-v0").kwargs["tasks"] == ()
+    assert set(OFFICE) <= set(SUBTASKS) and len(SUBTASKS) == 18
+
+
+def test_start_keeps_cubes_apart_and_out_of_containers(office_env):
+    for seed in range(5):
+        office_env.reset(seed=seed)
+        pos = office_env.cube_positions()
+        gaps = [np.linalg.norm(pos[i, :2] - pos[j, :2]) for i in range(3) for j in range(i)]
+        assert min(gaps) >= 0.07 and not office_env._relations()["in"].any()
+
+
+def test_ordered_reward_on_scripted_state_changes(office_env):
+    office_env.reset(seed=0)
+    _, r, term, _, info = _move(office_env, "A", _in("A"))
+    assert (r, term, info["tasks_completed"]) == (1.0, False, [OFFICE[0]])
+    _, r, _, _, _ = _move(office_env, "B", _in("B"))
+    assert r == 1.0
+    _, r, term, _, info = _move(office_env, "C", _in("C"))
+    assert (r, term, info["num_completed"]) == (1.0, True, 3)
+
+
+def test_out_of_order_gives_zero(office_env):
+    office_env.reset(seed=1)
+    _, r, _, _, info = _move(office_env, "B", _in("B"))
+    assert r == 0.0 and info["tasks_out_of_order"] == [OFFICE[1]]
+    _, r, _, _, _ = _move(office_env, "A", _in("A"))
+    assert r == 1.0
+    _, r, term, _, info = _move(office_env, "C", _in("C"))  # B can never count now
+    assert (r, term, info["num_completed"]) == (0.0, False, 1)
+
+
+def test_take_out_and_stack_conditions():
+    env = CubeTaskEnv(())
+    env.reset(seed=2, options={"start": {"cube_positions": [[0.32, -0.2, 0.02],
+                                                              [0.32, 0.0, 0.02],
+                                                              [0.32, 0.2, 0.02]]}})
+    _, _, _, _, info = _move(env, "A", _in("C"))
+    assert info["subtask_done"]["put cube A in container C"]
+    assert not info["subtask_done"]["take cube A out"]
+    _, _, _, _, info = _move(env, "A", [0.40, -0.1, 0.02])
+    assert info["subtask_done"]["take cube A out"]
+    _, _, _, _, info = _move(env, "B", [0.32, 0.2, 0.06])
+    assert info["subtask_done"]["stack cube B on cube C"]
+    assert not info["subtask_done"]["stack cube C on cube B"]
+    env.close()
+
+
+def test_bad_start_is_a_clear_error():
+    with pytest.raises(SkillTreeError, match="cube_positions"):
+        CubeTaskEnv((), start={"cube_positions": [[0.3, 0.0, 0.02]]})
+
+
+def test_same_seed_same_trajectory_and_exact_snapshots(office_env):
+    actions = np.random.default_rng(0).uniform(-1, 1, (30, 5)).astype(np.float32)
+
+    def roll(seed):
+        obs = [office_env.reset(seed=seed)[0]]
+        obs += [office_env.step(a)[0] for a in actions]
+        return np.stack(obs)
+
+    first = roll(3)
+    np.testing.assert_array_equal(first, roll(3))
+    office_env.reset(seed=3)
+    for a in actions[:15]:
+        office_env.step(a)
+    snapshot = office_env.get_state()
+    tail = np.stack([office_env.step(a)[0] for a in actions[15:]])
+    office_env.set_state(snapshot)
+    np.testing.assert_array_equal(tail, [office_env.step(a)[0] for a in actions[15:]])
+    again = office_env.reset_to_observation(first[20], seed=0)
+    np.testing.assert_allclose(again, first[20], atol=1e-5)
+
+
+def test_simulator_fault_ends_the_episode_with_a_logged_reason(office_env, caplog):
+    office_env.reset(seed=0)
+    with caplog.at_level(logging.WARNING):
+        _, _, term, trunc, info = _move(office_env, "C", [2.0, 0.0, 0.02])
+    assert (term, trunc) == (False, True) and "cube C thrown out" in info["fault"]
+    assert any("simulator fault" in rec.message for rec in caplog.records)
+
+
+def test_batched_env_protocol():
+    env = BatchedCubeEnv(2, seed=0)
+    obs = env.reset(seed=1)
+    obs2, reward, _, _, info = env.step(np.zeros((2, 5), np.float32))
+    assert obs.shape == (2, 39) and info["subtask_done"].shape == (2, 18)
+    np.testing.assert_allclose(env.reset_to_observations(obs2), obs2, atol=1e-5)
+    env.close()
+
+
+def test_oracle_completes_a_subtask_from_reset():
+    result = run_play_episode("cube", seed=0, noise=0.0, chain=("put cube B in container B",))
+    assert result.completed == (True,) and result.fault is None, result.events
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SUBTASKS)
+def test_oracle_completes_every_subtask(name):
+    """At least one of three seeds (success rates: benchmarks/bench_ogbench_play.py)."""
+    start = subtask_start(name)
+    results = [run_play_episode("cube", seed=s, noise=0.0, chain=(name,), start=start)
+               for s in range(3)]
+    assert any(r.completed == (True,) for r in results), [r.events for r in results]
+
+
+@pytest.mark.slow
+def test_office_chain_is_flagged_in_play_data():
+    result = run_play_episode("cube", seed=0, noise=0.0, chain=OFFICE)
+    assert result.completed == (True,) * 3 and result.evaluation_done and not result.valid
+
+
+def test_play_dataset_round_trips(tmp_path):
+    episodes = generate_cube_play_episodes(2, seed=0, workers=1)
+    path = write_dataset("cube/test-v0", episodes, env_id="Cube-v0", root=tmp_path)
+    ds = load_dataset("cube/test-v0", root=tmp_path)
+    assert ds.path == path and ds.subtask_names == SUBTASKS and ds.env_id == "Cube-v0"
+    for ep, back in zip(episodes, ds.episodes, strict=True):
+        np.testing.assert_array_equal(ep.observations, back.observations)
+        np.testing.assert_array_equal(ep.subtasks, back.subtasks)
+        assert ep.extras["subtask_done"][-1].sum() >= 2
