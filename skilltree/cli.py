@@ -9,15 +9,24 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 
-from rich.console import Console
-
-from skilltree.errors import SkillTreeError
-
-# OpenMP threads that spin while waiting thrash when the other core is busy (measured 843 vs 80
-# ms per pretrain step with two threads); passive waiting must be set before torch loads.
+# OpenMP threads that spin while waiting thrash when the other core is busy; passive waiting
+# must be set before torch loads (docs/design.md, "Threads").
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import tyro  # noqa: E402
+from rich.console import Console  # noqa: E402
+
+from skilltree.baselines.runner import run_baseline  # noqa: E402
+from skilltree.config import Config, build_config, load_override_file  # noqa: E402
+from skilltree.config.presets import PRESETS, resolve_preset  # noqa: E402
+from skilltree.errors import SkillTreeError  # noqa: E402
+from skilltree.pipeline import run_all, run_stage  # noqa: E402
+from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
+from skilltree.sweep import SweepConfig, run_sweep  # noqa: E402
 
 console = Console(stderr=True)
 
@@ -31,8 +40,9 @@ COMMANDS: dict[str, str] = {
     "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",
     "baseline": "A paper baseline (spirl, vq-spirl, bc-sac, cart) on the same data and budget.",
     "sweep": "Methods x seeds x environments in parallel (local pool or Ray); Table 1 and curves.",
+    "tasks": "List each environment family's subtasks (for --tasks) and the presets' tasks.",
 }
-STANDALONE = {"sweep"}
+STANDALONE = {"sweep", "tasks"}
 """Commands that take their own configuration rather than one run's `Config`."""
 
 
@@ -69,12 +79,8 @@ def _prescan(args: Sequence[str], flag: str) -> str | None:
     return value
 
 
-def parse_config(command: str, args: Sequence[str]):
+def parse_config(command: str, args: Sequence[str]) -> Config:
     """Build the layered Config for `command` from preset, budget, override file and flags."""
-    import tyro
-
-    from skilltree.config import Config, build_config, load_override_file
-
     file_overrides = {}
     cfg_file = _prescan(args, "--config")
     if cfg_file is not None:
@@ -84,26 +90,44 @@ def parse_config(command: str, args: Sequence[str]):
         budget=_prescan(args, "--budget") or file_overrides.get("budget", "default"),
         file_overrides=file_overrides,
     )
-    return tyro.cli(
+    cfg = tyro.cli(
         Config,
         default=default,
         args=list(args),
         prog=f"skilltree {command}",
         description=COMMANDS[command],
     )
+    cfg.preset  # noqa: B018 (an unknown --env or --tasks fails here, before any work)
+    return cfg
 
 
-def _handler(command: str) -> Callable:
-    from skilltree import pipeline
+def _run_baseline(cfg: Config) -> None:
+    """`skilltree baseline NAME` / `skilltree run --method NAME`: one baseline, then its table."""
+    if cfg.method == "skilltree":
+        raise SkillTreeError("skilltree baseline: name a baseline (spirl, vq-spirl, bc-sac, "
+                             "cart); `skilltree run` trains SkillTree itself")
+    out = run_baseline(cfg, cfg.method)
+    run_dir = Path(out["run_dir"])
+    if out.get("skipped"):
+        console.print(f"[bold]{cfg.method}[/bold]: already done in {run_dir}, skipped")
+    results_md = run_dir / "results.md"
+    if results_md.exists():
+        console.rule("results")
+        console.print(results_md.read_text())
+    console.print(f"run directory: {run_dir}")
 
-    return getattr(pipeline, f"run_{command}")
+
+def _dispatch(command: str, cfg: Config) -> None:
+    """Run `command` for one configuration: a stage, every stage, or a baseline."""
+    if command == "baseline" or (command == "run" and cfg.method != "skilltree"):
+        _run_baseline(cfg)
+    elif command == "run":
+        run_all(cfg)
+    else:
+        run_stage(cfg, command)
 
 
 def _sweep(args: Sequence[str]) -> int:
-    import tyro
-
-    from skilltree.sweep import SweepConfig, run_sweep
-
     try:
         sweep = tyro.cli(SweepConfig, args=list(args), prog="skilltree sweep",
                          description=COMMANDS["sweep"])
@@ -115,6 +139,32 @@ def _sweep(args: Sequence[str]) -> int:
         console.print("interrupted: rerun the same sweep to continue (finished cells are kept)")
         return 130
     return 1 if report["counts"]["failed"] else 0
+
+
+@dataclass
+class TasksArgs:
+    """`skilltree tasks`: what `--tasks` accepts."""
+
+    env: str | None = None
+    """A preset or family (e.g. kitchen); default: every family."""
+
+
+def _tasks(args: Sequence[str]) -> int:
+    opts = tyro.cli(TasksArgs, args=list(args), prog="skilltree tasks",
+                    description=COMMANDS["tasks"])
+    try:
+        families = ([resolve_preset(opts.env).family] if opts.env is not None
+                    else list(FAMILY_SUBTASKS))
+    except SkillTreeError as exc:
+        console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    for family in families:
+        print(f"{family}: {', '.join(FAMILY_SUBTASKS[family])}")
+        for name, preset in PRESETS.items():
+            if preset.family == family:
+                print(f"  --env {name}: {' -> '.join(preset.tasks)}")
+    print('any ordered subset works, e.g. --tasks "kettle,light switch,slide cabinet"')
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -129,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if command == "sweep":
         return _sweep(rest)
+    if command == "tasks":
+        return _tasks(rest)
     if command == "baseline":  # `skilltree baseline NAME [OPTIONS]` = `--method NAME`
         if rest and not rest[0].startswith("-"):
             rest = ["--method", rest[0], *rest[1:]]
@@ -138,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
     try:
         config = parse_config(command, rest)
-        _handler(command)(config)
+        _dispatch(command, config)
     except SkillTreeError as exc:
         console.print(f"error: {exc}", markup=False, soft_wrap=True)
         return 1

@@ -5,52 +5,21 @@ environment family generates its own with a noisy scripted expert and writes it 
 dataset. The expert's subtask label at each step is stored for later checks of what the learned
 skills mean; it is never used for training.
 
-Families: `minikitchen` (the NumPy demonstrator, one process) and `kitchen` (Franka Kitchen's
+Families: `minikitchen` (the NumPy demonstrator, one process), `kitchen` (Franka Kitchen's
 scripted IK experts, `skilltree.envs.kitchen_expert`, in `workers` processes; needs the `kitchen`
-extra). Both record on their task-free play env (`MiniKitchen-v0`, `Kitchen-v0`).
+extra), `calvin` and `office` (OGBench's shipped oracles, `skilltree.envs.ogbench_play`, in
+`workers` processes; need the `ogbench` extra). Each records on its task-free play env
+(`MiniKitchen-v0`, `Kitchen-v0`, `Scene-v0`, `Cube-v0`).
 """
 
 from __future__ import annotations
 
-import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from skilltree.config.collect import CollectConfig
 from skilltree.errors import SkillTreeError
-
-
-@dataclass
-class CollectConfig:
-    """How the play dataset is generated."""
-
-    episodes: int = 600
-    """Number of play trajectories (each 2-4 random subtasks, never the evaluation sequence)."""
-    seed: int = 0
-    """Seed of the demonstrator; independent of the run seed so all seeds share one dataset."""
-    noise: float | None = None
-    """Expert action-noise scale; None = the demonstrator's default."""
-    workers: int | None = None
-    """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
-    None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's
-    generator is vectorised and ignores it."""
-    dataset_id: str | None = None
-    """Minari id to write; default `<family>/play-<episodes>ep-s<seed>-v0`."""
-    overwrite: bool = False
-    """Regenerate even if a complete dataset with this id exists."""
-
-    def resolved_workers(self) -> int:
-        if self.workers is None:
-            return min(2, os.cpu_count() or 1)
-        if self.workers < 1:
-            raise SkillTreeError(f"collect.workers must be >= 1, got {self.workers}")
-        return int(self.workers)
-
-    def resolved_dataset_id(self, family: str) -> str:
-        if self.dataset_id is not None:
-            return self.dataset_id
-        return f"{family}/play-{self.episodes}ep-s{self.seed}-v0"
 
 
 def collect(
@@ -76,6 +45,8 @@ def collect(
         return _collect_minikitchen(config, dataset_id, root, progress)
     if family == "kitchen":
         return _collect_kitchen(config, dataset_id, root, progress)
+    if family in OGBENCH_PLAY:
+        return _collect_ogbench(config, family, dataset_id, root, progress)
     raise SkillTreeError(f"no play-data generator for environment family '{family}'")
 
 
@@ -144,6 +115,45 @@ def _collect_kitchen(
         algorithm_name="skilltree scripted Kitchen experts",
         metadata={"workers": workers, "noise": noise, "max_episode_steps": PLAY_MAX_STEPS,
                   "obs_layout": "named"},
+        summary_extra={"workers": workers},
+    )
+
+
+OGBENCH_PLAY: dict[str, tuple[str, str, str]] = {
+    "calvin": ("scene", "Scene-v0", "CALVIN-like play data on OGBench `scene`"),
+    "office": ("cube", "Cube-v0", "Office-like play data on OGBench `cube` with 3 containers"),
+}
+"""Family -> (generator family of `skilltree.envs.ogbench_play`, play env id, description)."""
+
+
+def _collect_ogbench(
+    config: CollectConfig, family: str, dataset_id: str, root: Path, progress: bool
+) -> dict[str, Any]:
+    """OGBench play data from the shipped oracles (`skilltree.envs.ogbench_play`), in
+    `config.workers` processes: 2-4 random feasible subtasks per trajectory, never the
+    evaluation chain in order."""
+    try:
+        from skilltree.envs import ogbench_play
+    except ImportError as exc:
+        raise SkillTreeError(
+            f"--env {family} needs the `ogbench` extra (pip install -e '.[ogbench]'): {exc}"
+        ) from None
+    generator, env_id, what = OGBENCH_PLAY[family]
+    workers = config.resolved_workers()
+    noise = ogbench_play.DEFAULT_NOISE if config.noise is None else float(config.noise)
+    generate = getattr(ogbench_play, f"generate_{generator}_play_episodes")
+    return _generate_and_write(
+        lambda cb: generate(config.episodes, seed=config.seed, workers=workers,
+                            progress=cb or False, noise=noise),
+        config, dataset_id, root, progress,
+        progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
+        env_id=env_id,
+        description=(f"{what}: each trajectory does 2-4 random feasible subtasks in random "
+                     "order (never the evaluation chain), by OGBench's Markov oracles with a "
+                     "per-trajectory speed, noise and idle time."),
+        algorithm_name="OGBench manipspace Markov oracles",
+        metadata={"workers": workers, "noise": noise,
+                  "max_episode_steps": ogbench_play.FAMILIES[generator].max_steps},
         summary_extra={"workers": workers},
     )
 

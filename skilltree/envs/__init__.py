@@ -10,10 +10,10 @@ import importlib.util
 
 import gymnasium
 
-from skilltree.envs.tasks import CALVIN, CALVIN_START, MKBL, MLSH, OFFICE
+from skilltree.subtasks import CALVIN, CALVIN_START, MKBL, MLSH, OFFICE
 
-# The task tuples come from the light `tasks` module, so `import skilltree` does not import the
-# simulators. No max_episode_steps: each env truncates itself.
+# Task tuples from the light `skilltree.subtasks`, so `import skilltree` imports no simulator.
+# No max_episode_steps: each env truncates itself.
 MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": MKBL, "MiniKitchen-MLSH-v0": MLSH}
 KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": MKBL, "Kitchen-MLSH-v0": MLSH}
 SCENE_IDS = {"Scene-v0": (), "Scene-CALVIN-v0": {"tasks": CALVIN, "start": CALVIN_START}}

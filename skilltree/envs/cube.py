@@ -31,10 +31,9 @@ from ogbench.manipspace import lie
 from ogbench.manipspace.envs.cube_env import CubeEnv
 
 from skilltree.envs.manipspace import BatchedTaskEnv, ManipSpaceTaskEnv, quat_yaw
-from skilltree.envs.tasks import OFFICE
 from skilltree.errors import SkillTreeError
+from skilltree.subtasks import CUBE_SUBTASKS, CUBES, OFFICE
 
-CUBES: tuple[str, ...] = ("A", "B", "C")
 CONTAINERS: dict[str, tuple[float, float]] = {"A": (0.53, -0.15), "B": (0.53, 0.0),
                                              "C": (0.53, 0.15)}
 """Container pad centres (x, y) on the table."""
@@ -50,11 +49,10 @@ OFFICE_HORIZON = 350
 _PAD_RGBA = {"A": (0.96, 0.26, 0.33, 0.5), "B": (0.35, 0.55, 0.91, 0.5),
              "C": (1.0, 0.69, 0.21, 0.5)}
 
-PUT: tuple[str, ...] = tuple(f"put cube {x} in container {k}" for x in CUBES for k in CUBES)
-TAKE: tuple[str, ...] = tuple(f"take cube {x} out" for x in CUBES)
-STACK: tuple[str, ...] = tuple(f"stack cube {x} on cube {y}" for x in CUBES for y in CUBES
-                               if x != y)
-SUBTASKS: tuple[str, ...] = (*PUT, *TAKE, *STACK)
+PUT: tuple[str, ...] = CUBE_SUBTASKS[:9]
+TAKE: tuple[str, ...] = CUBE_SUBTASKS[9:12]
+STACK: tuple[str, ...] = CUBE_SUBTASKS[12:]
+SUBTASKS: tuple[str, ...] = CUBE_SUBTASKS
 OBJECT_FEATURES: tuple[str, ...] = tuple(
     f"cube_{x.lower()}_{f}" for x in CUBES for f in ("x", "y", "z", "qw", "qx", "qy", "qz")
 )

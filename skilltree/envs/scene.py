@@ -33,15 +33,10 @@ from ogbench.manipspace import lie
 from ogbench.manipspace.envs.scene_env import SceneEnv
 
 from skilltree.envs.manipspace import BatchedTaskEnv, ManipSpaceTaskEnv, quat_yaw
-from skilltree.envs.tasks import CALVIN, CALVIN_START  # noqa: F401 (re-exported)
 from skilltree.errors import SkillTreeError
+from skilltree.subtasks import CALVIN, CALVIN_START, SCENE_SUBTASKS  # noqa: F401 (re-exported)
 
-SUBTASKS: tuple[str, ...] = (
-    "open drawer", "close drawer", "open window", "close window",
-    "unlock drawer", "lock drawer", "unlock window", "lock window",
-    "put cube in drawer", "take cube out of drawer",
-    "move cube forward", "move cube back", "move cube left", "move cube right",
-)
+SUBTASKS: tuple[str, ...] = SCENE_SUBTASKS
 CALVIN_HORIZON = 360
 OBJECT_FEATURES: tuple[str, ...] = (
     "cube_x", "cube_y", "cube_z", "cube_qw", "cube_qx", "cube_qy", "cube_qz",

@@ -179,3 +179,17 @@ def test_play_dataset_round_trips(tmp_path):
         np.testing.assert_array_equal(ep.observations, back.observations)
         np.testing.assert_array_equal(ep.subtasks, back.subtasks)
         assert ep.extras["subtask_done"][-1].sum() >= 2
+
+
+def test_office_preset_and_factory_dispatch():
+    from skilltree.config.presets import resolve_preset
+    from skilltree.envs.factory import make_env
+
+    preset = resolve_preset("office")
+    assert (preset.family, preset.env_id, preset.tasks) == ("office", "Cube-Office-v0", OFFICE)
+    assert preset.max_episode_steps == 350
+    assert preset.overrides["pretrain"]["num_skills"] == 16
+    assert preset.overrides["distill"]["dc_threshold"] == 1
+    env = make_env(preset, 1, seed=0)
+    assert isinstance(env, BatchedCubeEnv) and env.envs[0].max_episode_steps == 350
+    env.close()

@@ -254,3 +254,20 @@ def test_play_dataset_round_trips(tmp_path):
         np.testing.assert_array_equal(ep.subtasks, back.subtasks)
         np.testing.assert_array_equal(ep.extras["subtask_done"], back.extras["subtask_done"])
         assert ep.extras["subtask_done"][-1].sum() >= 2
+
+
+def test_calvin_preset_and_factory_dispatch():
+    from skilltree.config.presets import resolve_preset
+    from skilltree.envs.factory import make_env
+
+    preset = resolve_preset("calvin")
+    assert (preset.family, preset.env_id, preset.tasks) == ("calvin", "Scene-CALVIN-v0", CALVIN)
+    assert preset.max_episode_steps == 360
+    assert preset.overrides["pretrain"]["num_skills"] == 8
+    assert preset.overrides["distill"]["dc_threshold"] == 2
+    env = make_env(preset, 1, seed=0)
+    play = make_env(preset, 1, seed=0, play=True)
+    assert isinstance(env, BatchedSceneEnv) and env.envs[0].start == CALVIN_START
+    assert play.tasks == () and play.envs[0].start is None
+    env.close()
+    play.close()

@@ -8,11 +8,12 @@ is what the README's numbers use, `tiny` is a smoke test that finishes in second
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import difflib
+from dataclasses import dataclass, replace
 from typing import Any
 
-from skilltree.envs.tasks import MKBL, MLSH
 from skilltree.errors import SkillTreeError
+from skilltree.subtasks import CALVIN, FAMILY_SUBTASKS, MKBL, MLSH, OFFICE
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,8 @@ class EnvPreset:
     name: str
     """The preset's name, as given to `--env`."""
     family: str
-    """The environment family whose play data the preset uses (`minikitchen`, `kitchen`)."""
+    """The environment family whose play data the preset uses (`minikitchen`, `kitchen`,
+    `calvin`, `office`)."""
     env_id: str
     """The registered Gymnasium id of the evaluation task."""
     play_env_id: str
@@ -140,6 +142,42 @@ PRESETS["kitchen-mlsh"] = EnvPreset(
 ALIASES["kitchen"] = "kitchen-mkbl"
 """`--env kitchen` is Franka Kitchen MKBL, like `--env minikitchen`."""
 
+# -- CALVIN-like and Office-like tasks on OGBench manipspace (the `ogbench` extra) -----------------
+def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
+    """The paper's K and DC threshold, a depth-6 prior / policy tree, and budgets sized for the
+    2-core machine: MuJoCo steps these scenes at ~100-250 steps/s per core (docs/design.md), so
+    Stage 2 gets 100k env steps and distillation / evaluation fewer roll-outs than MiniKitchen.
+    600 play trajectories (the paper's data: 1,239 CALVIN, 2,331 Office)."""
+    return {
+        "collect": {"episodes": 600},
+        "pretrain": {"num_skills": num_skills, "prior_depth": 6, "steps": 6000},
+        "train": {"delta": 1.5, "total_env_steps": 100_000, "critic_layers": 2,
+                  "eval_every": 50_000, "checkpoint_every": 50_000},
+        "distill": {"dc_threshold": dc_threshold, "episodes": 100, "dagger_rounds": 2,
+                    "dagger_episodes": 30},
+        "evaluate": {"episodes": 30},
+    }
+
+
+PRESETS["calvin"] = EnvPreset(
+    name="calvin",
+    family="calvin",
+    env_id="Scene-CALVIN-v0",
+    play_env_id="Scene-v0",
+    tasks=CALVIN,
+    max_episode_steps=360,
+    overrides=_ogbench_common(num_skills=8, dc_threshold=2),
+)
+PRESETS["office"] = EnvPreset(
+    name="office",
+    family="office",
+    env_id="Cube-Office-v0",
+    play_env_id="Cube-v0",
+    tasks=OFFICE,
+    max_episode_steps=350,
+    overrides=_ogbench_common(num_skills=16, dc_threshold=1),
+)
+
 # Work per stage for each named budget. Keys mirror `Config` sections.
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {
@@ -172,6 +210,26 @@ def resolve_preset(name: str) -> EnvPreset:
         valid = ", ".join(sorted([*PRESETS, *ALIASES]))
         raise SkillTreeError(f"unknown --env '{name}'; valid presets: {valid}")
     return PRESETS[key]
+
+
+def with_tasks(preset: EnvPreset, tasks: tuple[str, ...]) -> EnvPreset:
+    """`preset` evaluated on another ordered task of its family (any ordered subset of the
+    family's subtasks), on the family's task-configurable env id and under its own name."""
+    known = FAMILY_SUBTASKS[preset.family]
+    unknown = [t for t in tasks if t not in known]
+    if unknown:
+        close = {u: difflib.get_close_matches(u, known, n=1) for u in unknown}
+        hints = "; ".join(f"'{u}'" + (f" (did you mean '{c[0]}'?)" if c else "")
+                          for u, c in close.items())
+        raise SkillTreeError(f"--tasks: not a {preset.family} subtask: {hints}; "
+                             f"known: {', '.join(known)}")
+    if not tasks:
+        raise SkillTreeError("--tasks: name at least one subtask")
+    if len(set(tasks)) != len(tasks):
+        raise SkillTreeError(f"--tasks: a subtask is repeated in {list(tasks)}")
+    slug = "+".join(t.replace(" ", "_") for t in tasks)
+    return replace(preset, name=f"{preset.family}-{slug}", env_id=preset.play_env_id,
+                   tasks=tasks)
 
 
 def resolve_budget(name: str) -> dict[str, dict[str, Any]]:

@@ -12,20 +12,21 @@ import copy
 import json
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from skilltree.baselines.runner import BaselineConfig
-from skilltree.collect import CollectConfig
-from skilltree.distill import DistillConfig
+from skilltree.config.baselines import BaselineConfig
+from skilltree.config.collect import CollectConfig
+from skilltree.config.distill import DistillConfig
+from skilltree.config.evaluate import EvaluateConfig
+from skilltree.config.explain import ExplainConfig
+from skilltree.config.presets import EnvPreset, resolve_budget, resolve_preset, with_tasks
+from skilltree.config.pretrain import PretrainConfig
+from skilltree.config.train import TrainConfig
 from skilltree.errors import SkillTreeError
-from skilltree.evaluate import EvaluateConfig
-from skilltree.explain.report import ExplainConfig
-from skilltree.presets import EnvPreset, resolve_budget, resolve_preset
-from skilltree.pretrain import PretrainConfig
-from skilltree.rl.sac import TrainConfig
-from skilltree.runs import fingerprint, result_fields
+from skilltree.fingerprint import EXECUTION, fingerprint, fingerprint_fields
 
 
 @dataclass
@@ -37,20 +38,30 @@ class Config:
     (minikitchen = minikitchen-mkbl, kitchen = kitchen-mkbl; Kitchen needs the extra)."""
     budget: str = "default"
     """Named compute budget: tiny (smoke test), small (minutes), default (the full preset)."""
+    tasks: tuple[str, ...] | None = None
+    """Ordered subtasks of the evaluation task, e.g. --tasks "kettle,light switch,slide cabinet"
+    (any ordered subset of the family's subtasks; `skilltree tasks --env ENV` lists them);
+    default: the preset's task. Stage 1 does not depend on it, so skills are reused."""
     seed: int = 0
     """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
-    run_name: str | None = None
-    """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`)."""
-    runs_root: Path = Path("runs")
+    run_name: str | None = field(default=None, metadata=EXECUTION)
+    """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`), with a
+    custom task `<family>-<task>-seed<seed>`."""
+    runs_root: Path = field(default=Path("runs"), metadata=EXECUTION)
     """Folder holding run directories."""
     dataset: str | None = None
     """Minari dataset id or path to learn from; default: the preset's generated play data."""
-    config: Path | None = None
+    config: Path | None = field(default=None, metadata=EXECUTION)
     """JSON or YAML file of overrides (nested like this config), applied before the flags."""
-    resume: bool = False
+    resume: bool = field(default=False, metadata=EXECUTION)
     """Continue an interrupted stage from its last checkpoint instead of starting it afresh."""
-    progress: bool = True
+    progress: bool = field(default=True, metadata=EXECUTION)
     """Show progress bars."""
+    reuse_skills: bool = field(default=True, metadata=EXECUTION)
+    """Copy a finished Stage 1 of the same dataset, seed and Stage-1 settings (found under
+    `skill_cache`) instead of training it again, e.g. for a second task on the same data."""
+    skill_cache: Path | None = field(default=None, metadata=EXECUTION)
+    """Folder searched, up to three levels deep, for such a Stage 1; default runs_root."""
     method: Literal["skilltree", "spirl", "vq-spirl", "bc-sac", "cart"] = "skilltree"
     """What `skilltree run` trains: SkillTree, or one of the paper's baselines (same data,
     env-step budget and evaluation; its run directory is this run's name + `-<method>`)."""
@@ -69,9 +80,18 @@ class Config:
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
     """The baselines' own settings (SPiRL, VQ-SPiRL, BC+SAC, CART); the rest is shared."""
 
+    def __post_init__(self) -> None:
+        if self.tasks is not None:  # "a,b" from the command line is two subtasks
+            self.tasks = tuple(t.strip() for item in self.tasks for t in str(item).split(",")
+                               if t.strip())
+
     @property
     def preset(self) -> EnvPreset:
-        return resolve_preset(self.env)
+        """The environment preset, with `tasks` (when given) as its evaluation task."""
+        preset = resolve_preset(self.env)
+        if self.tasks is None or tuple(self.tasks) == preset.tasks:
+            return preset
+        return with_tasks(preset, tuple(self.tasks))
 
     @property
     def run_dir_path(self) -> Path:
@@ -97,10 +117,12 @@ class Config:
             parts["seed"] = self.seed
         if "train" in upto:
             parts["env"] = self.preset.name
+            if self.preset.tasks != resolve_preset(self.env).tasks:
+                parts["tasks"] = list(self.preset.tasks)
         for s in upto:
             if s == "collect" and self.dataset is not None:
                 continue  # an external dataset is identified by its id alone
-            parts[s] = result_fields(getattr(self, s))
+            parts[s] = fingerprint_fields(getattr(self, s))
         return fingerprint(parts)
 
     def to_dict(self) -> dict[str, Any]:
@@ -202,11 +224,12 @@ def load_override_file(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """`base` with `extra` merged in, nested mappings key by key; neither input is changed."""
     out = copy.deepcopy(base)
     for k, v in extra.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
+            out[k] = deep_merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -222,8 +245,8 @@ def build_config(
     env = file_overrides.pop("env", env)
     budget = file_overrides.pop("budget", budget)
     preset = resolve_preset(env)
-    layers = _deep_merge(preset.overrides, resolve_budget(budget))
-    layers = _deep_merge(layers, file_overrides)
+    layers = deep_merge(preset.overrides, resolve_budget(budget))
+    layers = deep_merge(layers, file_overrides)
     return apply_overrides(Config(env=env, budget=budget), layers)
 
 
