@@ -17,15 +17,17 @@ from pathlib import Path
 from typing import Any
 
 from skilltree.config.collect import CollectConfig
+from skilltree.data.minari_layout import dataset_root
+from skilltree.data.minari_read import load_dataset
+from skilltree.data.minari_write import write_dataset
 from skilltree.errors import SkillTreeError
+from skilltree.progress import progress_bar
 
 
 def collect(
     config: CollectConfig, family: str, root: Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
     """Generate and write the play dataset; return its id, path and generation statistics."""
-    from skilltree.data.minari_io import dataset_root, load_dataset
-
     dataset_id = config.resolved_dataset_id(family)
     root = Path(root) if root is not None else dataset_root()
     if not config.overwrite:
@@ -122,8 +124,6 @@ def _generate_and_write(
 ) -> dict[str, Any]:
     """Run `generate(progress_callback) -> episodes` (timed), write the Minari dataset with
     `metadata`, and return its summary (plus `summary_extra`)."""
-    from skilltree.data.minari_io import write_dataset
-
     start = time.perf_counter()
     episodes = _with_progress(generate, total=config.episodes, description=progress_label,
                               enabled=progress)
@@ -140,14 +140,7 @@ def _generate_and_write(
 
 
 def _with_progress(fn, total: int, description: str, enabled: bool):
-    """Run `fn(callback)` under a rich progress bar; the callback receives the count done."""
-    if not enabled:
-        return fn(None)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
-    with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    ) as bar:
-        task = bar.add_task(description, total=total)
-        return fn(lambda n: bar.update(task, completed=n))
+    """Run `fn(callback)` under `progress_bar()`; the callback receives the count done."""
+    with progress_bar(description, total=total, enabled=enabled) as bar:
+        # Disabled, the generator gets no callback at all, as it would without a bar.
+        return fn((lambda n: bar.update(completed=n)) if enabled else None)

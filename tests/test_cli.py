@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from skilltree.cli import COMMANDS, STANDALONE, main
-from skilltree.data.minari_io import load_dataset
+from skilltree.data.minari_read import load_dataset
 
 
 def test_top_level_help_lists_commands(capsys):

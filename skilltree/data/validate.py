@@ -6,7 +6,7 @@ form `<source>: episode <i>: field '<name>': <problem>`, e.g. `data/minari/x/pla
 main_data.hdf5: episode 3: field 'observations': contains NaN at step 17` (on one line).
 
 The same checks run on in-memory episodes before they are written (`validate_episodes`) and on
-arrays read back from a file (`minari_io.load_dataset` calls `check_*` per field, then
+arrays read back from a file (`minari_read.load_dataset` calls `check_*` per field, then
 `validate_episode` on the assembled record).
 """
 

@@ -12,7 +12,7 @@ from dataclasses import replace
 from typing import Any
 
 from skilltree.config.presets import EnvPreset
-from skilltree.data.minari_io import OfflineDataset, load_dataset
+from skilltree.data.minari_read import OfflineDataset, load_dataset
 from skilltree.envs.minikitchen import BatchedMiniKitchen
 from skilltree.errors import SkillTreeError
 

@@ -1,4 +1,5 @@
-"""Minari write/load round trips, atomic writes, and refusal of damaged dataset files.
+"""Minari datasets (`minari_write`, `minari_read`, `minari_layout`): write/load round trips,
+atomic writes, and refusal of damaged dataset files.
 
 Every test writes under its own `tmp_path` root and runs offline. The environment is Gymnasium's
 `Pendulum-v1` (obs 3, act 1), plus a tiny env defined here (written to a temporary module so it
@@ -23,14 +24,14 @@ import numpy as np
 import pytest
 
 from skilltree.data.episode import Episode
-from skilltree.data.minari_io import (
+from skilltree.data.minari_layout import dataset_root
+from skilltree.data.minari_read import (
     DatasetNotFoundError,
     OfflineDataset,
-    dataset_root,
     list_local_datasets,
     load_dataset,
-    write_dataset,
 )
+from skilltree.data.minari_write import write_dataset
 from skilltree.errors import DatasetError
 
 DATASET_ID = "pend/play-v0"

@@ -23,7 +23,7 @@ from minari.data_collector import EpisodeBuffer  # noqa: E402
 
 from skilltree.collect import CollectConfig, collect  # noqa: E402
 from skilltree.config import build_config  # noqa: E402
-from skilltree.data.minari_io import load_dataset  # noqa: E402
+from skilltree.data.minari_read import load_dataset  # noqa: E402
 from skilltree.envs.factory import adapt_dataset, load_play_data, make_env  # noqa: E402
 from skilltree.envs.kitchen import NAMED_FEATURES, SUBTASKS, BatchedKitchenEnv  # noqa: E402
 from skilltree.envs.kitchen_expert import PLAY_MAX_STEPS  # noqa: E402
