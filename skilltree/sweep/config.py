@@ -15,6 +15,9 @@ class SweepConfig:
     """Sweep name: its folder under runs_root holds every cell and the aggregated results."""
     envs: tuple[str, ...] = ("minikitchen-mkbl",)
     """Environment presets to run (e.g. minikitchen-mkbl minikitchen-mlsh)."""
+    tasks: tuple[str, ...] | None = None
+    """Ordered subtasks every env is evaluated on instead of its preset's task (as `--tasks`
+    of a run, e.g. --tasks "kettle,light switch,slide cabinet")."""
     methods: tuple[str, ...] = ("skilltree",)
     """Methods to run: skilltree, and the baselines spirl, vq-spirl, bc-sac, cart."""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)

@@ -117,6 +117,10 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
     cells = []
     for env in sweep.envs:
         base = build_config(env=env, budget=sweep.budget, file_overrides=shared)
+        if sweep.tasks is not None:
+            base = replace(base, tasks=sweep.tasks)
+        # Cells of every env look for a finished Stage 1 anywhere in the sweep to reuse.
+        base = replace(base, skill_cache=sweep.root)
         env_name = base.preset.name
         base = with_threads(base, sweep.threads_per_cell)
         for method in sweep.methods:

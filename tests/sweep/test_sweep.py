@@ -123,6 +123,21 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
     assert {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"} <= set(METHODS)
 
 
+def test_a_sweep_over_a_custom_task_shares_stage_1_across_the_sweep(tmp_path):
+    sweep = sweep_config(tmp_path, envs=("minikitchen",), seeds=(0,),
+                         tasks=("kettle", "light switch"))
+    cells = plan_cells(sweep, fake_methods())
+    assert {c.env for c in cells} == {"minikitchen-kettle+light_switch"}
+    assert cells[0].run_dir.parent.parent.name == "minikitchen-kettle+light_switch"
+    assert all(c.config.preset.tasks == ("kettle", "light switch") for c in cells)
+    assert all(c.config.skill_cache == sweep.root for c in cells)
+    plain = plan_cells(sweep_config(tmp_path, seeds=(0,)), fake_methods())[0]
+    assert plain.env == "minikitchen-mkbl" and plain.config.preset.tasks[0] == "microwave"
+    with pytest.raises(SkillTreeError, match="same preset twice"):  # one task, one family
+        plan_cells(sweep_config(tmp_path, envs=("minikitchen", "minikitchen-mlsh"),
+                                tasks=("kettle",)), fake_methods())
+
+
 def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
     # A change to SkillTree's distillation must not restart an interrupted baseline cell (and
     # lose its RL checkpoints); a change to a section the baseline reads must.
