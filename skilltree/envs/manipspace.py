@@ -76,11 +76,6 @@ def quat_yaw(wxyz: np.ndarray) -> float:
     return float(lie.SO3(wxyz=np.asarray(wxyz, dtype=np.float64)).compute_yaw_radians())
 
 
-def quarter_turn(angle: np.ndarray | float) -> np.ndarray:
-    """An angle wrapped into [-pi/4, pi/4): a cube's yaw is defined up to quarter turns."""
-    return (np.asarray(angle) + np.pi / 4) % (np.pi / 2) - np.pi / 4
-
-
 class ManipSpaceTaskEnv(gymnasium.Env):
     """Base class of the OGBench families; subclasses define the objects and subtasks.
 
