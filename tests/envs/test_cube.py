@@ -12,7 +12,8 @@ pytest.importorskip("ogbench")
 import gymnasium  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from skilltree.data.minari_io import load_dataset, write_dataset  # noqa: E402
+from skilltree.data.minari_read import load_dataset  # noqa: E402
+from skilltree.data.minari_write import write_dataset  # noqa: E402
 from skilltree.envs import CUBE_IDS  # noqa: E402
 from skilltree.envs.cube import (  # noqa: E402
     CONTAINERS,
