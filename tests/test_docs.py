@@ -66,3 +66,10 @@ def test_the_checker_sees_a_broken_file_and_anchor(tmp_path: Path) -> None:
 def test_readme_is_a_front_page() -> None:
     lines = (ROOT / "README.md").read_text().splitlines()
     assert len(lines) <= 260, f"README.md has {len(lines)} lines; move detail to docs/"
+
+
+def test_readme_test_command_is_what_ci_runs() -> None:
+    readme = (ROOT / "README.md").read_text().split("```bash\n")
+    test_command = readme[2].split("\n")[0]
+    assert "pytest" in test_command
+    assert test_command in (ROOT / ".ci" / "run").read_text().splitlines()
