@@ -31,8 +31,9 @@ COMMANDS: dict[str, str] = {
     "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",
     "baseline": "A paper baseline (spirl, vq-spirl, bc-sac, cart) on the same data and budget.",
     "sweep": "Methods x seeds x environments in parallel (local pool or Ray); Table 1 and curves.",
+    "report": "A self-contained HTML report of a run, or comparing several runs or a sweep.",
 }
-STANDALONE = {"sweep"}
+STANDALONE = {"sweep", "report"}
 """Commands that take their own configuration rather than one run's `Config`."""
 
 
@@ -117,6 +118,21 @@ def _sweep(args: Sequence[str]) -> int:
     return 1 if report["counts"]["failed"] else 0
 
 
+def _report(args: Sequence[str]) -> int:
+    import tyro
+
+    from skilltree.report.command import ReportConfig, run_report
+
+    try:
+        path = run_report(tyro.cli(ReportConfig, args=list(args), prog="skilltree report",
+                                   description=COMMANDS["report"]))
+    except SkillTreeError as exc:
+        console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    console.print(f"report: {path}", markup=False, soft_wrap=True)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -129,6 +145,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if command == "sweep":
         return _sweep(rest)
+    if command == "report":
+        return _report(rest)
     if command == "baseline":  # `skilltree baseline NAME [OPTIONS]` = `--method NAME`
         if rest and not rest[0].startswith("-"):
             rest = ["--method", rest[0], *rest[1:]]

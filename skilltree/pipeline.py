@@ -397,6 +397,7 @@ def run_explain(cfg: Config) -> dict[str, Any]:
         plot_skill_timeline,
     )
     from skilltree.explain.tree_plot import plot_distilled_tree, tree_rules_text
+    from skilltree.report import write_report
 
     started = time.perf_counter()
     run_dir = _prepare(cfg)
@@ -452,6 +453,7 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     for i, d in enumerate(descriptions):
         console.print(f"skill {i:2d}: {d}")
     _finish(cfg, run_dir, "explain", started)
+    console.print(f"report: {write_report(run_dir.path)}")
     return out
 
 
