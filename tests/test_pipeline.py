@@ -18,7 +18,7 @@ EXPECTED = [
     "checkpoints/distilled_DCD_dagger.json", "figures/tree_distilled_DCD_dagger.png",
     "figures/tree_distilled_DCD.png", "figures/tree_distilled_DCD.svg",
     "figures/tree_distilled_DCD.txt", "figures/skill_subtask_matrix.png",
-    "figures/skill_timeline.png", "figures/decision_paths.txt",
+    "figures/skill_timeline.png", "figures/decision_paths.txt", "report.html",
 ]
 
 

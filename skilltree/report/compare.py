@@ -40,8 +40,9 @@ def _run_link(run: RunData, label: str, out_path: Path) -> str:
     return f'<a href="{escape(relative_link(target, out_path))}">{escape(label)}</a>'
 
 
-def _side_by_side(runs: Sequence[RunData], labels: Sequence[str], idx: Sequence[int],
-                  tasks: Sequence[str], out_path: Path) -> str:
+def _side_by_side(runs: Sequence[RunData], idx: Sequence[int], tasks: Sequence[str],
+                  out_path: Path) -> str:
+    labels = dict(zip(idx, run_labels([runs[i].path for i in idx]), strict=True))
     names: list[str] = []
     for i in idx:
         names += [str(r["name"]) for r in runs[i].results["rows"] if str(r["name"]) not in names]
@@ -69,9 +70,10 @@ def _side_by_side(runs: Sequence[RunData], labels: Sequence[str], idx: Sequence[
     return "".join(out)
 
 
-def _overlaid_curves(runs: Sequence[RunData], labels: Sequence[str], idx: Sequence[int],
-                     tasks: Sequence[str]) -> str:
+def _overlaid_curves(runs: Sequence[RunData], idx: Sequence[int], tasks: Sequence[str]
+                     ) -> str:
     lines, metrics = [], set()
+    labels = dict(zip(idx, run_labels([runs[i].path for i in idx]), strict=True))
     for j, i in enumerate(idx):
         curve = runs[i].primary_curve()
         if curve is None:
@@ -81,7 +83,8 @@ def _overlaid_curves(runs: Sequence[RunData], labels: Sequence[str], idx: Sequen
         lines.append(Series(labels[i], steps, values, LINE_COLORS[j % len(LINE_COLORS)]))
     if not lines:
         return '<p class="note">No run of this group logged an evaluation curve.</p>'
-    return (line_chart(lines, "environment steps", "evaluation ACS", y_max=len(tasks) or None)
+    return (line_chart(lines, "environment steps", "evaluation ACS", y_max=len(tasks) or None,
+                       width=900, height=340)
             + legend(lines) + f'<p class="note">Per run: {escape(", ".join(sorted(metrics)))} '
             "from its metrics.csv (SkillTree: the soft tree with skills sampled; baselines: "
             "their policy).</p>")
@@ -120,8 +123,8 @@ def write_comparison(run_dirs: Sequence[str | os.PathLike[str]],
         task = " → ".join(tasks)
         body = (f'<p class="note">Task: {escape(task)}. ACS mean ± std over each run\'s '
                 "evaluation episodes; the best run of each row is marked.</p>"
-                + _side_by_side(runs, labels, idx, tasks, out)
-                + "<h3>Learning curves</h3>" + _overlaid_curves(runs, labels, idx, tasks))
+                + _side_by_side(runs, idx, tasks, out)
+                + "<h3>Learning curves</h3>" + _overlaid_curves(runs, idx, tasks))
         blocks.append((f"group-{g}", f"{env}", body))
     header = (f"<h1>Comparison of {len(runs)} runs</h1><div class=\"meta\">"
               + " · ".join(f"<b>{escape(env)}</b> {len(idx)} run{'s' if len(idx) != 1 else ''}"

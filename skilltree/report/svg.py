@@ -102,9 +102,8 @@ def line_chart(series: Sequence[Series], x_label: str, y_label: str, *,
     def py(v: float) -> float:
         return top + plot_h - (float(v) - y_lo) / (y_hi - y_lo) * plot_h
 
-    out = [f'<svg class="chart" viewBox="0 0 {width} {height}" role="img" '
-           f'aria-label="{escape(y_label)} against {escape(x_label)}" '
-           'xmlns="http://www.w3.org/2000/svg">']
+    out = [f'<svg class="chart" viewBox="0 0 {width} {height}" style="max-width:{width}px" '
+           f'role="img" aria-label="{escape(y_label)} against {escape(x_label)}">']
     for t in y_ticks:
         y = py(t)
         out.append(f'<line class="grid" x1="{left}" x2="{left + plot_w}" y1="{y:.1f}" '
@@ -166,8 +165,7 @@ def timeline_svg(skills: Sequence[int], completions: Sequence[tuple[int, str]],
     axis_y = strip_top + strip_h + 14
     height = axis_y + 8 + 16 * max(len(levels_end), 0) + 8
     out = [f'<svg class="timeline" viewBox="0 0 {max(width, used_w + 2 * left):.0f} '
-           f'{height}" role="img" aria-label="skill chosen at each high-level step" '
-           'xmlns="http://www.w3.org/2000/svg">']
+           f'{height}" role="img" aria-label="skill chosen at each high-level step">']
     for i, k in enumerate(skills):
         k = int(k)
         x = left + i * cell
