@@ -27,6 +27,7 @@ MODE_LABELS = {
     "eval_soft": "soft tree (skills sampled)",
     "eval_hard": "hard routing (most probable leaf)",
     "eval_greedy": "policy (most likely skill)",
+    "eval_deterministic": "policy (deterministic)",
 }
 """How the training loop's evaluation modes are named on the page (others show their prefix)."""
 PRIMARY_CURVES = ("eval/acs_mean", "eval_soft/acs_mean")

@@ -35,18 +35,15 @@ def write_report(run_dir: str | os.PathLike[str], out_path: str | os.PathLike[st
 
     Shows whatever the run has finished: the results table, the learning curves, the skill x
     subtask matrix, the distilled trees (interactive), and one episode's skill timeline and
-    decision paths. Returns the path written.
+    decision paths (a baseline's run: its table and curves). Returns the path written.
     """
     run = load_run(run_dir)
     out = Path(out_path) if out_path is not None else run.path / REPORT_NAME
-    blocks = [
-        ("results", "Results", results(run)),
-        ("curves", "Learning curves", curves(run)),
-        ("skills", "Skills", skills(run)),
-        ("tree", "Distilled tree", trees(run)),
-        ("episode", "One episode", episode(run)),
-        ("run", "Run directory", run_info(run, out)),
-    ]
+    blocks = [("results", "Results", results(run)), ("curves", "Learning curves", curves(run))]
+    if run.baseline is None:  # a baseline's run has no skill explanations nor distilled trees
+        blocks += [("skills", "Skills", skills(run)), ("tree", "Distilled tree", trees(run)),
+                   ("episode", "One episode", episode(run))]
+    blocks.append(("run", "Run directory", run_info(run, out)))
     write_text(out, page(f"SkillTree report: {run.name}", header(run), blocks))
     return out
 
