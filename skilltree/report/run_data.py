@@ -17,7 +17,6 @@ from typing import Any
 from skilltree.distill import DistilledTree
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json
-from skilltree.pipeline import DAGGER_VARIANT, STAGES, VARIANTS
 from skilltree.runs import RunDir, read_metrics
 
 EVAL_PREFIX = re.compile(r"^(eval(?:_[A-Za-z0-9]+)?)/(.+)$")
@@ -33,9 +32,6 @@ MODE_LABELS = {
 PRIMARY_CURVES = ("eval/acs_mean", "eval_soft/acs_mean")
 """The curve a comparison overlays per run: the first of these the run logged, as the sweep's
 learning curves use `eval/` for baselines and `eval_soft/` for SkillTree."""
-TREE_FILES = (*VARIANTS, DAGGER_VARIANT)
-"""(name, checkpoint slug) of every distilled tree the pipeline can fit, in its order."""
-STAGE_ORDER = {stage: i for i, stage in enumerate(STAGES)}
 _PATH_NODE = re.compile(r"^node (\d+):")
 _PATH_LEAF = re.compile(r"^leaf (\d+) ")
 
@@ -105,10 +101,14 @@ class RunData:
     @property
     def explained_tree(self) -> str | None:
         """The tree the decision paths (and the recorded episode) explain, else the last one."""
-        for name, _ in self.trees:
+        names = [name for name, _ in self.trees]
+        named = (self.explain or {}).get("explained_tree")
+        if named in names:
+            return named
+        for name in names:
             if self.paths_heading.startswith(f"Decision paths of the {name} tree"):
                 return name
-        return self.trees[-1][0] if self.trees else None
+        return names[-1] if names else None
 
     def primary_curve(self) -> tuple[str, list[int], list[float]] | None:
         """(metric, steps, values) of the ACS curve a comparison overlays, if logged."""
@@ -191,20 +191,30 @@ def load_run(path: str | Path) -> RunData:
         run.curves = eval_curves(rd.file("metrics.csv"))
     else:
         run.missing.append("metrics.csv: not written yet (`skilltree train`)")
-    for name, slug in TREE_FILES:
-        tree_path = rd.checkpoints / f"{slug}.json"
-        if tree_path.exists():
-            run.trees.append((name, DistilledTree.load(tree_path)))
+    for name, tree_path in _tree_files(run):
+        run.trees.append((name, DistilledTree.load(tree_path)))
     paths_file = rd.figures / "decision_paths.txt"
     if paths_file.exists():
         run.paths_heading, run.paths = parse_decision_paths(paths_file.read_text())
-    markers = sorted(rd.path.glob("*.done.json"),
-                     key=lambda m: (STAGE_ORDER.get(m.name.split(".")[0], len(STAGE_ORDER)), m))
-    for marker in markers:
-        info = read_json(marker)
-        if isinstance(info, dict) and isinstance(info.get("seconds"), int | float):
-            run.stage_seconds[str(info.get("stage", marker.name))] = float(info["seconds"])
+    markers = [(m, read_json(m)) for m in sorted(rd.path.glob("*.done.json"))]
+    timed = [(m, i) for m, i in markers if isinstance(i, dict)
+             and isinstance(i.get("seconds"), int | float)]
+    for marker, info in sorted(timed, key=lambda mi: float(mi[1].get("time") or 0.0)):
+        run.stage_seconds[str(info.get("stage", marker.name))] = float(info["seconds"])
     return run
+
+
+def _tree_files(run: RunData) -> list[tuple[str, Path]]:
+    """(name, path) of the run's distilled trees: as explain.json lists them, else every
+    ``checkpoints/distilled_*.json`` named by its file name (a run explained before the list
+    was recorded, or not explained yet)."""
+    listed = (run.explain or {}).get("trees")
+    if isinstance(listed, dict):
+        return [(str(name), run.path / str(rel)) for name, rel in listed.items()
+                if (run.path / str(rel)).exists()]
+    if run.baseline is not None:
+        return []
+    return [(p.stem, p) for p in sorted((run.path / "checkpoints").glob("distilled_*.json"))]
 
 
 def find_runs(paths: Sequence[str | Path]) -> list[Path]:

@@ -91,6 +91,7 @@ def make_run(tmp_path):
                 "skill_subtask_matrix": [[0.6, 0.0, 0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
                                          [0.0, 0.8, 0.0]],
                 "subtasks": SUBTASKS,
+                "trees": {"DC+D": "checkpoints/distilled_DCD.json"}, "explained_tree": "DC+D",
                 "timeline": {"skills": [0, 0, 3, 3, 1, 2], "num_completed": 2,
                              "completions": [[1, "microwave"], [3, "kettle"]]},
             })

@@ -12,7 +12,6 @@ import shutil
 
 import pytest
 
-from skilltree.cli import main
 from skilltree.report import write_comparison
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -22,16 +21,10 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    """A finished `skilltree run --budget tiny`; its explain stage wrote report.html."""
-    root = tmp_path_factory.mktemp("browser")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("MINARI_DATASETS_PATH", str(root / "datasets"))
-    assert main(["run", "--budget", "tiny", "--runs-root", str(root / "runs"),
-                 "--no-progress"]) == 0
-    yield root / "runs" / "minikitchen-mkbl-seed0-tiny"
-    mp.undo()
+@pytest.fixture
+def run_dir(tiny_run):
+    """The suite's finished `skilltree run --budget tiny`; its explain stage wrote report.html."""
+    return tiny_run[2]
 
 
 @pytest.fixture(scope="module")
@@ -59,13 +52,13 @@ def _visible_children(li):
     return li.locator(":scope > details > ul > li")
 
 
-def test_report_in_a_browser(tiny_run, browser, tmp_path):
-    report = tiny_run / "report.html"
+def test_report_in_a_browser(run_dir, browser, tmp_path):
+    report = run_dir / "report.html"
     assert report.exists()  # written by the explain stage
     page, errors, requests = _open(browser, report)
 
     # The results table shows every row of results.json with its ACS.
-    rows = json.loads((tiny_run / "results.json").read_text())["rows"]
+    rows = json.loads((run_dir / "results.json").read_text())["rows"]
     shown = page.locator("table.results tbody tr")
     assert shown.count() == len(rows)
     for i, row in enumerate(rows):
@@ -130,12 +123,12 @@ def test_report_in_a_browser(tiny_run, browser, tmp_path):
     assert all(url.startswith("file://") for url in requests), requests
 
 
-def test_comparison_in_a_browser(tiny_run, browser, tmp_path):
+def test_comparison_in_a_browser(run_dir, browser, tmp_path):
     other = tmp_path / "runs" / "copy-of-tiny"
-    shutil.copytree(tiny_run, other)
-    out = write_comparison([tiny_run, other], tmp_path / "compare.html")
+    shutil.copytree(run_dir, other)
+    out = write_comparison([run_dir, other], tmp_path / "compare.html")
     page, errors, requests = _open(browser, out)
-    rows = json.loads((tiny_run / "results.json").read_text())["rows"]
+    rows = json.loads((run_dir / "results.json").read_text())["rows"]
     table = page.locator("table.compare")
     assert table.locator("thead th").count() == 3  # policy + two runs
     for i, row in enumerate(rows):

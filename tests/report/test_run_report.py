@@ -77,7 +77,8 @@ def test_a_run_without_explain_gets_a_report_that_says_what_is_missing(make_run)
     run = make_run("run-b", explain=False)
     page = write_report(run).read_text()
     assert "explain.json: not written yet (`skilltree explain`)" in page
-    assert '<li class="leaf"' in page  # the tree is there all the same
+    # The tree is there all the same, named by its file as explain.json does not name it.
+    assert '<li class="leaf"' in page and 'data-tree="distilled_DCD"' in page
     shutil.rmtree(run / "checkpoints")
     (run / "metrics.csv").unlink()
     (run / "distill.json").unlink()
@@ -136,10 +137,12 @@ def test_cli_report(make_run, tmp_path, capsys):
     assert main(["report"]) == 1
 
 
-def test_load_run_reads_stage_seconds_in_pipeline_order(make_run):
+def test_load_run_reads_stage_seconds_in_the_order_they_finished(make_run):
     run = make_run("run-a")
-    for stage, seconds in (("train", 4.0), ("collect", 0.5), ("explain", 9.0)):
-        write_json(run / f"{stage}.done.json", {"stage": stage, "seconds": seconds})
+    for stage, seconds, time in (("train", 4.0, 20.0), ("collect", 0.5, 10.0),
+                                 ("explain", 9.0, 30.0)):
+        write_json(run / f"{stage}.done.json", {"stage": stage, "seconds": seconds,
+                                                "time": time})
     assert load_run(run).stage_seconds == {"collect": 0.5, "train": 4.0, "explain": 9.0}
 
 

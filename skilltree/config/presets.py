@@ -1,0 +1,201 @@
+"""Per-environment presets and named compute budgets.
+
+A preset names an environment (a Gymnasium id plus an ordered task), the play dataset it learns
+from, and the hyperparameters that differ between environments (number of skills K, target
+divergence delta, the data-cleaning threshold). A budget scales the work of every stage; `default`
+is what the README's numbers use, `tiny` is a smoke test that finishes in seconds.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, replace
+from typing import Any
+
+from skilltree.errors import SkillTreeError
+from skilltree.subtasks import FAMILY_SUBTASKS, MKBL, MLSH
+
+
+@dataclass(frozen=True)
+class EnvPreset:
+    """What one `--env` value means."""
+
+    name: str
+    """The preset's name, as given to `--env`."""
+    family: str
+    """The environment family whose play data the preset uses (`minikitchen`, `kitchen`)."""
+    env_id: str
+    """The registered Gymnasium id of the evaluation task."""
+    play_env_id: str
+    """The registered Gymnasium id the play dataset is recorded on (no task, no reward)."""
+    tasks: tuple[str, ...]
+    """The ordered subtasks of the evaluation task."""
+    max_episode_steps: int
+    """Episode horizon of the evaluation task."""
+    overrides: dict[str, Any]
+    """Config overrides, nested as in `Config` (e.g. {"train": {"delta": 1.5}})."""
+
+
+_MINIKITCHEN_COMMON: dict[str, Any] = {
+    # 2,400 play trajectories (352k steps; generated in ~24 s on one core). The skills' closed
+    # loop is data-bound: on 200 fresh demonstrations (seed 0, 12,000 pretrain steps,
+    # `python -m skilltree.pretrain`) 600 trajectories reproduce 74.6% of the completions, 1,200
+    # 78.7%, 2,400 84.8%, while more steps (18,000: 74.8%) or a wider decoder did not help.
+    "collect": {"episodes": 2400},
+    "pretrain": {"num_skills": 16},
+    # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
+    # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
+    # in the budget. The soft tree learns slowly at the authors' 3e-4: measured ACS on MKBL after
+    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. Runs
+    # at 1e-2 and one at 3e-3 collapsed late (ACS ~3.8 -> ~1 in 15k env steps; with the codebook
+    # frozen too), which was first blamed on sharp routing; the leaves learn at 3e-3 and the
+    # inner nodes at 3e-4, which stayed at 3.7-3.9 up to 150k env steps on the skills and seed
+    # of a collapsed 3e-3 run. The collapses were later traced to critic divergence and cured by
+    # the critic's layer norm (`skilltree.rl.critic`); the split rates were kept, not re-tested.
+    # 16 envs and 0.75 updates per high-level transition bring the default Stage 2 under five
+    # minutes on 2 cores (8 envs and 1.0: 309 s idle with 2 threads): 16 envs halve the
+    # per-step overhead of collection and evaluation (cProfile of 40k env steps: 16.3 -> 8.5 s and
+    # 7.5 -> 3.9 s), and the updates (~78% of the loop there) drop by a quarter. Measured on
+    # MKBL, 3 seeds x 100 episodes: see the README.
+    "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
+              "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
+              "checkpoint_every": 25_000, "num_envs": 16, "updates_per_step": 0.75},
+    "distill": {"dc_threshold": 2},
+}
+
+PRESETS: dict[str, EnvPreset] = {
+    "minikitchen-mkbl": EnvPreset(
+        name="minikitchen-mkbl",
+        family="minikitchen",
+        env_id="MiniKitchen-MKBL-v0",
+        play_env_id="MiniKitchen-v0",
+        tasks=MKBL,
+        max_episode_steps=280,
+        overrides=_MINIKITCHEN_COMMON,
+    ),
+    "minikitchen-mlsh": EnvPreset(
+        name="minikitchen-mlsh",
+        family="minikitchen",
+        env_id="MiniKitchen-MLSH-v0",
+        play_env_id="MiniKitchen-v0",
+        tasks=MLSH,
+        max_episode_steps=280,
+        overrides=_MINIKITCHEN_COMMON,
+    ),
+}
+ALIASES = {"minikitchen": "minikitchen-mkbl"}
+"""`--env minikitchen` names the family; its task defaults to MKBL (the paper's first)."""
+
+# -- Franka Kitchen (gymnasium-robotics FrankaKitchen-v1, the `kitchen` extra) -------------------
+KITCHEN_MAX_EPISODE_STEPS = 400
+"""Kitchen episode horizon. The paper's 280 steps cannot fit four subtasks for our scripted
+expert: measured over 50 play trajectories (`benchmarks/bench_kitchen_demo.py --episodes 50`,
+README), a 4-subtask chain takes 320 steps on average and 401 at most (that maximum includes the
+0-7 idle steps after the last subtask), 44% of them joint-space transits bound by the arm's
+damping-limited joint speeds. 400 steps (32 s of simulated time) lets a 4-subtask chain of the
+expert's speed finish with ~80 steps to spare; results are therefore not directly comparable
+with the paper's 280-step numbers."""
+
+_KITCHEN_COMMON: dict[str, Any] = {
+    # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
+    "pretrain": {"num_skills": 16, "prior_depth": 6,
+                 # The measured Kitchen runs used 6,000 steps; 24,000 did not lower the held-out
+                 # action error there (0.0109 at 11.5k vs 0.0106 at 6k), so Kitchen keeps them.
+                 "steps": 6000},
+    # delta 1.5 is method.md's Kitchen value. Env-step budget: 600k steps, the budget of the
+    # README's measured Kitchen runs (seed 0 learned its first subtask only after 300k, seed 1
+    # not in 600k: sparse reward waits on the prior's exploration). FrankaKitchen-v1 steps at
+    # ~236 steps/s on one idle core of the older dev box (benchmarks/bench_kitchen_rl.py), so
+    # the simulation alone is ~42 min of the budget there. The critic is two 256-wide layers,
+    # not the authors' five: an update then costs ~21 ms instead of ~48 ms (with its layer
+    # norm), which keeps RL at ~1.5x raw simulation (measured 1.52) at one update per 10-step
+    # transition.
+    "train": {"delta": 1.5, "total_env_steps": 600_000, "critic_layers": 2,
+              "eval_every": 100_000, "checkpoint_every": 50_000},
+    # Kitchen episodes are 400 simulated steps, ~1.7 s each: the paper's 1,000 distillation
+    # roll-outs and 100 evaluation episodes per row (6 rows) would take ~45 min of one core.
+    # 300 roll-outs and 50 episodes per row keep the whole run inside 150 minutes; DAgger gets
+    # 2 rounds of 50 CART roll-outs (~3 min) instead of MiniKitchen's 4 of 200.
+    "distill": {"dc_threshold": 2, "episodes": 300, "dagger_rounds": 2, "dagger_episodes": 50},
+    "evaluate": {"episodes": 50},
+}
+
+PRESETS["kitchen-mkbl"] = EnvPreset(
+    name="kitchen-mkbl",
+    family="kitchen",
+    env_id="Kitchen-MKBL-v0",
+    play_env_id="Kitchen-v0",
+    tasks=MKBL,
+    max_episode_steps=KITCHEN_MAX_EPISODE_STEPS,
+    overrides=_KITCHEN_COMMON,
+)
+PRESETS["kitchen-mlsh"] = EnvPreset(
+    name="kitchen-mlsh",
+    family="kitchen",
+    env_id="Kitchen-MLSH-v0",
+    play_env_id="Kitchen-v0",
+    tasks=MLSH,
+    max_episode_steps=KITCHEN_MAX_EPISODE_STEPS,
+    overrides=_KITCHEN_COMMON,
+)
+ALIASES["kitchen"] = "kitchen-mkbl"
+"""`--env kitchen` is Franka Kitchen MKBL, like `--env minikitchen`."""
+
+# Work per stage for each named budget. Keys mirror `Config` sections.
+BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
+    "tiny": {
+        "collect": {"episodes": 12},
+        "pretrain": {"steps": 20, "batch_size": 32, "val_windows": 256, "eval_every": 10,
+                     "checkpoint_every": 10, "log_every": 10, "prior_refit_steps": 20},
+        "train": {"total_env_steps": 1600, "num_envs": 4, "warmup_transitions": 32,
+                  "batch_size": 32, "eval_every": 800, "eval_episodes": 4,
+                  "checkpoint_every": 800, "log_every": 400, "num_threads": 1},
+        "distill": {"episodes": 8, "dagger_rounds": 1, "dagger_episodes": 4},
+        "evaluate": {"episodes": 4, "num_envs": 4},
+        "explain": {"episodes_per_skill": 1, "label_windows": 500},
+        "baselines": {"vq_spirl": {"prior_steps": 40, "prior_batch_size": 64},
+                      "bc_sac": {"steps": 40, "batch_size": 64, "updates_per_step": 0.05},
+                      "cart": {"episodes": 8}},
+    },
+    "small": {
+        "pretrain": {"steps": 1500, "prior_refit_steps": 1000},
+        "train": {"total_env_steps": 30_000, "eval_every": 10_000, "checkpoint_every": 10_000},
+        "distill": {"episodes": 300},
+    },
+    "default": {},
+}
+
+
+def resolve_preset(name: str) -> EnvPreset:
+    """The preset for `--env NAME`, or a one-line error listing the valid names."""
+    key = ALIASES.get(name, name)
+    if key not in PRESETS:
+        valid = ", ".join(sorted([*PRESETS, *ALIASES]))
+        raise SkillTreeError(f"unknown --env '{name}'; valid presets: {valid}")
+    return PRESETS[key]
+
+
+def with_tasks(preset: EnvPreset, tasks: tuple[str, ...]) -> EnvPreset:
+    """`preset` evaluated on another ordered task of its family (any ordered subset of the
+    family's subtasks), on the family's task-configurable env id and under its own name."""
+    known = FAMILY_SUBTASKS[preset.family]
+    unknown = [t for t in tasks if t not in known]
+    if unknown:
+        close = {u: difflib.get_close_matches(u, known, n=1) for u in unknown}
+        hints = "; ".join(f"'{u}'" + (f" (did you mean '{c[0]}'?)" if c else "")
+                          for u, c in close.items())
+        raise SkillTreeError(f"--tasks: not a {preset.family} subtask: {hints}; "
+                             f"known: {', '.join(known)}")
+    if not tasks:
+        raise SkillTreeError("--tasks: name at least one subtask")
+    if len(set(tasks)) != len(tasks):
+        raise SkillTreeError(f"--tasks: a subtask is repeated in {list(tasks)}")
+    slug = "+".join(t.replace(" ", "_") for t in tasks)
+    return replace(preset, name=f"{preset.family}-{slug}", env_id=preset.play_env_id,
+                   tasks=tasks)
+
+
+def resolve_budget(name: str) -> dict[str, dict[str, Any]]:
+    if name not in BUDGETS:
+        raise SkillTreeError(f"unknown --budget '{name}'; valid budgets: {', '.join(BUDGETS)}")
+    return BUDGETS[name]

@@ -1,0 +1,255 @@
+"""The configuration of a whole run: one dataclass per stage, composed into `Config`.
+
+Every field has a docstring (shown by `--help`). A run's configuration is built in three layers,
+each overriding the one before: the environment preset and named budget (`skilltree.presets`), an
+optional JSON/YAML file (`--config file.yaml`, nested like `Config`), then command-line flags
+(`--train.delta 2.0`). The result is written to `runs/<name>/config.json`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from skilltree.config.baselines import BaselineConfig
+from skilltree.config.collect import CollectConfig
+from skilltree.config.distill import DistillConfig
+from skilltree.config.evaluate import EvaluateConfig
+from skilltree.config.explain import ExplainConfig
+from skilltree.config.presets import EnvPreset, resolve_budget, resolve_preset, with_tasks
+from skilltree.config.pretrain import PretrainConfig
+from skilltree.config.train import TrainConfig
+from skilltree.errors import SkillTreeError
+from skilltree.fingerprint import EXECUTION, fingerprint, fingerprint_fields
+
+
+@dataclass
+class Config:
+    """Everything one `skilltree` run needs."""
+
+    env: str = "minikitchen-mkbl"
+    """Environment preset: minikitchen-mkbl, minikitchen-mlsh, kitchen-mkbl, kitchen-mlsh
+    (minikitchen = minikitchen-mkbl, kitchen = kitchen-mkbl; Kitchen needs the extra)."""
+    budget: str = "default"
+    """Named compute budget: tiny (smoke test), small (minutes), default (the full preset)."""
+    tasks: tuple[str, ...] | None = None
+    """Ordered subtasks of the evaluation task, e.g. --tasks "kettle,light switch,slide cabinet"
+    (any ordered subset of the family's subtasks; `skilltree tasks --env ENV` lists them);
+    default: the preset's task. Stage 1 does not depend on it, so skills are reused."""
+    seed: int = 0
+    """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
+    run_name: str | None = field(default=None, metadata=EXECUTION)
+    """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`), with a
+    custom task `<family>-<task>-seed<seed>`."""
+    runs_root: Path = field(default=Path("runs"), metadata=EXECUTION)
+    """Folder holding run directories."""
+    dataset: str | None = None
+    """Minari dataset id or path to learn from; default: the preset's generated play data."""
+    config: Path | None = field(default=None, metadata=EXECUTION)
+    """JSON or YAML file of overrides (nested like this config), applied before the flags."""
+    resume: bool = field(default=False, metadata=EXECUTION)
+    """Continue an interrupted stage from its last checkpoint instead of starting it afresh."""
+    progress: bool = field(default=True, metadata=EXECUTION)
+    """Show progress bars."""
+    reuse_skills: bool = field(default=True, metadata=EXECUTION)
+    """Copy a finished Stage 1 of the same dataset, seed and Stage-1 settings (found under
+    `skill_cache`) instead of training it again, e.g. for a second task on the same data."""
+    skill_cache: Path | None = field(default=None, metadata=EXECUTION)
+    """Folder searched, up to three levels deep, for such a Stage 1; default runs_root."""
+    method: Literal["skilltree", "spirl", "vq-spirl", "bc-sac", "cart"] = "skilltree"
+    """What `skilltree run` trains: SkillTree, or one of the paper's baselines (same data,
+    env-step budget and evaluation; its run directory is this run's name + `-<method>`)."""
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    """Stage 0: generate the task-agnostic play dataset with the scripted demonstrator."""
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    """Stage 1: learn discrete skills and the skill prior."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Stage 2: train the soft-decision-tree policy by discrete SAC with the skill prior."""
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    """Stage 3: distil the policy into a CART (D, DC+D and DC+D+DAgger)."""
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    """Evaluate every policy like the paper's Table 1."""
+    explain: ExplainConfig = field(default_factory=ExplainConfig)
+    """Figures and text that explain the skills and the tree."""
+    baselines: BaselineConfig = field(default_factory=BaselineConfig)
+    """The baselines' own settings (SPiRL, VQ-SPiRL, BC+SAC, CART); the rest is shared."""
+
+    def __post_init__(self) -> None:
+        if self.tasks is not None:  # "a,b" from the command line is two subtasks
+            self.tasks = tuple(t.strip() for item in self.tasks for t in str(item).split(",")
+                               if t.strip())
+
+    @property
+    def preset(self) -> EnvPreset:
+        """The environment preset, with `tasks` (when given) as its evaluation task."""
+        preset = resolve_preset(self.env)
+        if self.tasks is None or tuple(self.tasks) == preset.tasks:
+            return preset
+        return with_tasks(preset, tuple(self.tasks))
+
+    @property
+    def run_dir_path(self) -> Path:
+        name = self.run_name
+        if name is None:
+            name = f"{self.preset.name}-seed{self.seed}"
+            if self.budget != "default":
+                name += f"-{self.budget}"
+        return self.runs_root / name
+
+    def dataset_ref(self) -> str:
+        """The dataset id (or path) this run learns from."""
+        if self.dataset is not None:
+            return self.dataset
+        return self.collect.resolved_dataset_id(self.preset.family)
+
+    def stage_fingerprint(self, stage: str) -> str:
+        """Hash of everything that determines `stage`'s output, upstream stages included."""
+        order = ["collect", "pretrain", "train", "distill", "evaluate", "explain"]
+        upto = order[: order.index(stage) + 1]
+        parts: dict[str, Any] = {"dataset": self.dataset_ref()}
+        if stage != "collect":
+            parts["seed"] = self.seed
+        if "train" in upto:
+            parts["env"] = self.preset.name
+            if self.preset.tasks != resolve_preset(self.env).tasks:
+                parts["tasks"] = list(self.preset.tasks)
+        for s in upto:
+            if s == "collect" and self.dataset is not None:
+                continue  # an external dataset is identified by its id alone
+            parts[s] = fingerprint_fields(getattr(self, s))
+        return fingerprint(parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["runs_root"] = str(self.runs_root)
+        return d
+
+
+# -- building a Config from layers ---------------------------------------------------------------
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Convert a JSON/YAML value to the field's declared type (enough for our simple configs)."""
+    if isinstance(annotation, str):
+        annotation = eval(annotation, vars(typing), {"Path": Path})  # noqa: S307 (our own types)
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except (TypeError, ValueError, SkillTreeError):
+                continue
+        raise SkillTreeError(f"{where}: cannot use {value!r} as {annotation}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise SkillTreeError(f"{where}: {value!r} is not one of {list(args)}")
+        return value
+    if origin in (tuple, list):
+        if not isinstance(value, list | tuple):
+            raise SkillTreeError(f"{where}: expected a list, got {value!r}")
+        inner = args[0] if args else Any
+        seq = [_coerce(v, inner, where) if inner is not Any else v for v in value]
+        return tuple(seq) if origin is tuple else seq
+    if annotation is Path:
+        return Path(value)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise SkillTreeError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SkillTreeError(f"{where}: expected an integer, got {value!r}")
+        if not float(value).is_integer():
+            raise SkillTreeError(f"{where}: expected an integer, got {value!r}")
+        return int(value)
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SkillTreeError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise SkillTreeError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def apply_overrides(obj: Any, overrides: dict[str, Any], where: str = "config") -> Any:
+    """Return a copy of dataclass `obj` with nested `overrides` applied; unknown keys are errors."""
+    if not isinstance(overrides, dict):
+        raise SkillTreeError(f"{where}: expected a mapping, got {type(overrides).__name__}")
+    by_name = {f.name: f for f in fields(obj)}
+    hints = typing.get_type_hints(type(obj), localns={"Path": Path})
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        key = key.replace("-", "_")
+        if key not in by_name:
+            valid = ", ".join(by_name)
+            raise SkillTreeError(f"{where}: unknown field '{key}' (valid: {valid})")
+        current = getattr(obj, key)
+        if is_dataclass(current):
+            changes[key] = apply_overrides(current, value, f"{where}.{key}")
+        else:
+            changes[key] = _coerce(value, hints[key], f"{where}.{key}")
+    return replace(obj, **changes)
+
+
+def load_override_file(path: str | Path) -> dict[str, Any]:
+    """Read a JSON or YAML override file (nested like `Config`)."""
+    path = Path(path)
+    if not path.exists():
+        raise SkillTreeError(f"{path}: config file not found")
+    text = path.read_text()
+    try:
+        if path.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        else:
+            data = json.loads(text)
+    except Exception as exc:
+        raise SkillTreeError(f"{path}: cannot parse config file ({exc})") from None
+    if not isinstance(data, dict):
+        raise SkillTreeError(f"{path}: the top level must be a mapping of config sections")
+    return data
+
+
+def deep_merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """`base` with `extra` merged in, nested mappings key by key; neither input is changed."""
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def build_config(
+    env: str = "minikitchen-mkbl",
+    budget: str = "default",
+    file_overrides: dict[str, Any] | None = None,
+) -> Config:
+    """The defaults for `env` and `budget`, with a file's overrides on top (CLI flags come last)."""
+    file_overrides = dict(file_overrides or {})
+    env = file_overrides.pop("env", env)
+    budget = file_overrides.pop("budget", budget)
+    preset = resolve_preset(env)
+    layers = deep_merge(preset.overrides, resolve_budget(budget))
+    layers = deep_merge(layers, file_overrides)
+    return apply_overrides(Config(env=env, budget=budget), layers)
+
+
+def config_from_dict(d: dict[str, Any]) -> Config:
+    """Rebuild a `Config` from `Config.to_dict()` output (e.g. a run's config.json)."""
+    return apply_overrides(Config(), d)
