@@ -152,3 +152,11 @@ def test_nice_ticks_cover_the_range(lo, hi):
     assert ticks[0] <= lo and ticks[-1] >= hi and 2 <= len(ticks) <= 12
     steps = np.diff(ticks)
     assert np.allclose(steps, steps[0])
+
+
+def test_cli_report_help(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["report", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "skilltree report" in out and "--output" in out and "-o" in out
