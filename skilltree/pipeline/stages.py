@@ -57,6 +57,7 @@ from skilltree.pipeline.artifacts import (
 from skilltree.pipeline.artifacts import distilled as distilled_trees
 from skilltree.pipeline.rollouts import rollout_high_level
 from skilltree.pretrain import closed_loop_check, pretrain
+from skilltree.report import write_report
 from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import train
 from skilltree.runs import RunDir
@@ -301,9 +302,11 @@ def run_explain(cfg: Config) -> dict[str, Any]:
            "timeline": {"skills": episode.skills, "completions": episode.completions,
                         "num_completed": episode.num_completed},
            "soft_tree_path_of_first_state": soft,
-           "figures": sorted(p.name for p in fig.iterdir())}
+           "trees": {name: f"checkpoints/{slug}.json" for name, slug in variants(cfg)},
+           "explained_tree": explained, "figures": sorted(p.name for p in fig.iterdir())}
     write_json(run_dir.file("explain.json"), out)
     for i, d in enumerate(descriptions):
         console.print(f"skill {i:2d}: {d}")
     finish(cfg, run_dir, "explain", started)
+    console.print(f"report: {write_report(run_dir.path)}")
     return out

@@ -13,11 +13,11 @@ ROOT = Path(skilltree.__file__).parent
 
 LAYERS: list[list[str]] = [
     ["skilltree.cli"],
-    ["skilltree.sweep", "skilltree.report", "skilltree.api"],
+    ["skilltree.sweep", "skilltree.api"],
     ["skilltree.baselines"],
     ["skilltree.pipeline"],
     ["skilltree.pretrain", "skilltree.rl", "skilltree.distill", "skilltree.evaluate",
-     "skilltree.explain", "skilltree.collect"],
+     "skilltree.explain", "skilltree.report", "skilltree.collect"],
     ["skilltree.models", "skilltree.data", "skilltree.envs"],
     ["skilltree.config"],
     ["skilltree.io", "skilltree.checkpoint", "skilltree.errors", "skilltree.seeding",
