@@ -29,6 +29,7 @@ from skilltree.config.presets import PRESETS, resolve_preset  # noqa: E402
 from skilltree.config.run import suggest, validate_config  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.pipeline import run_all, run_stage  # noqa: E402
+from skilltree.report.command import ReportConfig, run_report  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 from skilltree.sweep import SweepConfig, run_sweep  # noqa: E402
 
@@ -45,8 +46,9 @@ COMMANDS: dict[str, str] = {
     "baseline": "A paper baseline (spirl, vq-spirl, bc-sac, cart) on the same data and budget.",
     "sweep": "Methods x seeds x environments in parallel (local pool or Ray); Table 1 and curves.",
     "tasks": "List each environment family's subtasks (for --tasks) and the presets' tasks.",
+    "report": "A self-contained HTML report of a run, or comparing several runs or a sweep.",
 }
-STANDALONE = {"sweep", "tasks"}
+STANDALONE = {"sweep", "tasks", "report"}
 """Commands that take their own configuration rather than one run's `Config`."""
 
 
@@ -246,6 +248,17 @@ def _tasks(args: Sequence[str]) -> int:
     return 0
 
 
+def _report(args: Sequence[str]) -> int:
+    try:
+        path = run_report(tyro.cli(ReportConfig, args=list(args), prog="skilltree report",
+                                   description=COMMANDS["report"]))
+    except SkillTreeError as exc:
+        console.print(f"error: {exc}", markup=False, soft_wrap=True)
+        return 1
+    console.print(f"report: {path}", markup=False, soft_wrap=True)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -260,6 +273,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _sweep(rest)
     if command == "tasks":
         return _tasks(rest)
+    if command == "report":
+        return _report(rest)
     if command == "baseline":  # `skilltree baseline NAME [OPTIONS]` = `--method NAME`
         if rest and not rest[0].startswith("-"):
             rest = ["--method", rest[0], *rest[1:]]

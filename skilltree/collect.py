@@ -5,9 +5,11 @@ environment family generates its own with a noisy scripted expert and writes it 
 dataset. The expert's subtask label at each step is stored for later checks of what the learned
 skills mean; it is never used for training.
 
-Families: `minikitchen` (the NumPy demonstrator, one process) and `kitchen` (Franka Kitchen's
+Families: `minikitchen` (the NumPy demonstrator, one process), `kitchen` (Franka Kitchen's
 scripted IK experts, `skilltree.envs.franka`, in `workers` processes; needs the `kitchen`
-extra). Both record on their task-free play env (`MiniKitchen-v0`, `Kitchen-v0`).
+extra), `calvin` and `office` (OGBench's shipped oracles, `skilltree.envs.ogbench_play`, in
+`workers` processes; need the `ogbench` extra). Each records on its task-free play env
+(`MiniKitchen-v0`, `Kitchen-v0`, `Scene-v0`, `Cube-v0`).
 """
 
 from __future__ import annotations
@@ -17,15 +19,17 @@ from pathlib import Path
 from typing import Any
 
 from skilltree.config.collect import CollectConfig
+from skilltree.data.minari_layout import dataset_root
+from skilltree.data.minari_read import load_dataset
+from skilltree.data.minari_write import write_dataset
 from skilltree.errors import SkillTreeError
+from skilltree.progress import progress_bar
 
 
 def collect(
     config: CollectConfig, family: str, root: Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
     """Generate and write the play dataset; return its id, path and generation statistics."""
-    from skilltree.data.minari_io import dataset_root, load_dataset
-
     dataset_id = config.resolved_dataset_id(family)
     root = Path(root) if root is not None else dataset_root()
     if not config.overwrite:
@@ -43,6 +47,8 @@ def collect(
         return _collect_minikitchen(config, dataset_id, root, progress)
     if family == "kitchen":
         return _collect_kitchen(config, dataset_id, root, progress)
+    if family in OGBENCH_PLAY:
+        return _collect_ogbench(config, family, dataset_id, root, progress)
     raise SkillTreeError(f"no play-data generator for environment family '{family}'")
 
 
@@ -115,6 +121,45 @@ def _collect_kitchen(
     )
 
 
+OGBENCH_PLAY: dict[str, tuple[str, str, str]] = {
+    "calvin": ("scene", "Scene-v0", "CALVIN-like play data on OGBench `scene`"),
+    "office": ("cube", "Cube-v0", "Office-like play data on OGBench `cube` with 3 containers"),
+}
+"""Family -> (generator family of `skilltree.envs.ogbench_play`, play env id, description)."""
+
+
+def _collect_ogbench(
+    config: CollectConfig, family: str, dataset_id: str, root: Path, progress: bool
+) -> dict[str, Any]:
+    """OGBench play data from the shipped oracles (`skilltree.envs.ogbench_play`), in
+    `config.workers` processes: 2-4 random feasible subtasks per trajectory, never the
+    evaluation chain in order."""
+    try:
+        from skilltree.envs import ogbench_play
+    except ImportError as exc:
+        raise SkillTreeError(
+            f"--env {family} needs the `ogbench` extra (pip install -e '.[ogbench]'): {exc}"
+        ) from None
+    generator, env_id, what = OGBENCH_PLAY[family]
+    workers = config.resolved_workers()
+    noise = ogbench_play.DEFAULT_NOISE if config.noise is None else float(config.noise)
+    generate = getattr(ogbench_play, f"generate_{generator}_play_episodes")
+    return _generate_and_write(
+        lambda cb: generate(config.episodes, seed=config.seed, workers=workers,
+                            progress=cb or False, noise=noise),
+        config, dataset_id, root, progress,
+        progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
+        env_id=env_id,
+        description=(f"{what}: each trajectory does 2-4 random feasible subtasks in random "
+                     "order (never the evaluation chain), by OGBench's Markov oracles with a "
+                     "per-trajectory speed, noise and idle time."),
+        algorithm_name="OGBench manipspace Markov oracles",
+        metadata={"workers": workers, "noise": noise,
+                  "max_episode_steps": ogbench_play.FAMILIES[generator].max_steps},
+        summary_extra={"workers": workers},
+    )
+
+
 def _generate_and_write(
     generate, config: CollectConfig, dataset_id: str, root: Path, progress: bool, *,
     progress_label: str, env_id: str, description: str, algorithm_name: str,
@@ -122,8 +167,6 @@ def _generate_and_write(
 ) -> dict[str, Any]:
     """Run `generate(progress_callback) -> episodes` (timed), write the Minari dataset with
     `metadata`, and return its summary (plus `summary_extra`)."""
-    from skilltree.data.minari_io import write_dataset
-
     start = time.perf_counter()
     episodes = _with_progress(generate, total=config.episodes, description=progress_label,
                               enabled=progress)
@@ -140,14 +183,7 @@ def _generate_and_write(
 
 
 def _with_progress(fn, total: int, description: str, enabled: bool):
-    """Run `fn(callback)` under a rich progress bar; the callback receives the count done."""
-    if not enabled:
-        return fn(None)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
-    with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    ) as bar:
-        task = bar.add_task(description, total=total)
-        return fn(lambda n: bar.update(task, completed=n))
+    """Run `fn(callback)` under `progress_bar()`; the callback receives the count done."""
+    with progress_bar(description, total=total, enabled=enabled) as bar:
+        # Disabled, the generator gets no callback at all, as it would without a bar.
+        return fn((lambda n: bar.update(completed=n)) if enabled else None)

@@ -13,7 +13,7 @@ import pytest
 
 from skilltree.cli import main
 from skilltree.data.episode import Episode
-from skilltree.data.minari_io import write_dataset
+from skilltree.data.minari_write import write_dataset
 from skilltree.envs.minikitchen import OBS_HIGH, OBS_LOW
 
 WIDE_ENV_SOURCE = '''

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from skilltree.errors import SkillTreeError
-from skilltree.subtasks import FAMILY_SUBTASKS, MKBL, MLSH
+from skilltree.subtasks import CALVIN, FAMILY_SUBTASKS, MKBL, MLSH, OFFICE
 
 
 @dataclass(frozen=True)
@@ -23,7 +23,8 @@ class EnvPreset:
     name: str
     """The preset's name, as given to `--env`."""
     family: str
-    """The environment family whose play data the preset uses (`minikitchen`, `kitchen`)."""
+    """The environment family whose play data the preset uses (`minikitchen`, `kitchen`,
+    `calvin`, `office`)."""
     env_id: str
     """The registered Gymnasium id of the evaluation task."""
     play_env_id: str
@@ -140,6 +141,42 @@ PRESETS["kitchen-mlsh"] = EnvPreset(
 )
 ALIASES["kitchen"] = "kitchen-mkbl"
 """`--env kitchen` is Franka Kitchen MKBL, like `--env minikitchen`."""
+
+# -- CALVIN-like and Office-like tasks on OGBench manipspace (the `ogbench` extra) -----------------
+def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
+    """The paper's K and DC threshold, a depth-6 prior / policy tree, and budgets sized for the
+    2-core machine: MuJoCo steps these scenes at ~100-250 steps/s per core (docs/design.md), so
+    Stage 2 gets 100k env steps and distillation / evaluation fewer roll-outs than MiniKitchen.
+    600 play trajectories (the paper's data: 1,239 CALVIN, 2,331 Office)."""
+    return {
+        "collect": {"episodes": 600},
+        "pretrain": {"num_skills": num_skills, "prior_depth": 6, "steps": 6000},
+        "train": {"delta": 1.5, "total_env_steps": 100_000, "critic_layers": 2,
+                  "eval_every": 50_000, "checkpoint_every": 50_000},
+        "distill": {"dc_threshold": dc_threshold, "episodes": 100, "dagger_rounds": 2,
+                    "dagger_episodes": 30},
+        "evaluate": {"episodes": 30},
+    }
+
+
+PRESETS["calvin"] = EnvPreset(
+    name="calvin",
+    family="calvin",
+    env_id="Scene-CALVIN-v0",
+    play_env_id="Scene-v0",
+    tasks=CALVIN,
+    max_episode_steps=360,
+    overrides=_ogbench_common(num_skills=8, dc_threshold=2),
+)
+PRESETS["office"] = EnvPreset(
+    name="office",
+    family="office",
+    env_id="Cube-Office-v0",
+    play_env_id="Cube-v0",
+    tasks=OFFICE,
+    max_episode_steps=350,
+    overrides=_ogbench_common(num_skills=16, dc_threshold=1),
+)
 
 # Work per stage for each named budget. Keys mirror `Config` sections.
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {

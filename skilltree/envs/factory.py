@@ -9,6 +9,7 @@ that environment's spaces (`env_spaces`). A new environment family is added here
 
 from __future__ import annotations
 
+import importlib
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -18,7 +19,7 @@ import gymnasium as gym
 from minari.serialization import deserialize_space
 
 from skilltree.config.presets import EnvPreset
-from skilltree.data.minari_io import OfflineDataset, load_dataset
+from skilltree.data.minari_read import OfflineDataset, load_dataset
 from skilltree.data.validate import check_fits_env, dataset_error
 from skilltree.envs.minikitchen import BatchedMiniKitchen, MiniKitchenEnv
 from skilltree.errors import SkillTreeError
@@ -35,6 +36,16 @@ def _kitchen_module(preset: EnvPreset) -> Any:
     return kitchen
 
 
+def _ogbench_module(preset: EnvPreset, module: str) -> Any:
+    """`skilltree.envs.scene` / `.cube`, or a one-line error naming the extra they need."""
+    try:
+        return importlib.import_module(f"skilltree.envs.{module}")  # the `ogbench` extra
+    except ImportError as exc:
+        raise SkillTreeError(
+            f"--env {preset.name} needs the `ogbench` extra (pip install -e '.[ogbench]'): {exc}"
+        ) from None
+
+
 def make_env(preset: EnvPreset, num_envs: int, seed: int, play: bool = False,
              max_episode_steps: int | None = None) -> Any:
     """The batched environment of the preset's task (or, with `play`, its task-free variant).
@@ -48,6 +59,12 @@ def make_env(preset: EnvPreset, num_envs: int, seed: int, play: bool = False,
     if preset.family == "kitchen":
         return _kitchen_module(preset).BatchedKitchenEnv(num_envs, tasks=tasks,
                                                    max_episode_steps=steps, seed=seed)
+    if preset.family == "calvin":
+        return _ogbench_module(preset, "scene").BatchedSceneEnv(
+            num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
+    if preset.family == "office":
+        return _ogbench_module(preset, "cube").BatchedCubeEnv(
+            num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
     raise SkillTreeError(f"no batched environment for family '{preset.family}'")
 
 
@@ -88,6 +105,10 @@ def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
         env = MiniKitchenEnv()
     elif preset.family == "kitchen":
         env = _kitchen_module(preset).FrankaKitchenEnv((), obs_layout="named")
+    elif preset.family == "calvin":
+        env = _ogbench_module(preset, "scene").SceneTaskEnv()
+    elif preset.family == "office":
+        env = _ogbench_module(preset, "cube").CubeTaskEnv()
     else:
         raise SkillTreeError(f"no environment for family '{preset.family}'")
     try:
