@@ -6,7 +6,7 @@ scheme), RNG states (NumPy Generators as JSON, torch Generators and the global t
 tensors), extra torch tensors, NumPy arrays (replay contents, env state) and JSON metadata
 (step, fingerprints). A `CheckpointStore` writes each checkpoint as one directory::
 
-    <root>/step_00000020/   checkpoint.json      format, step, optimiser remainders, NumPy RNGs, meta
+    <root>/step_00000020/   checkpoint.json      format, step, optimiser JSON, NumPy RNGs, meta
                             tensors.safetensors  module.<m>.<key>, optim.<o>.<pid>.<key>,
                                                  rng.<g>, tensor.<t>.<key>
                             arrays.safetensors   <group>.<key> (NumPy arrays)
@@ -115,8 +115,9 @@ class Checkpoint:
         self.tensors |= {prefix + k: v for k, v in module.state_dict().items()}
 
     def put_optimizer(self, name: str, opt: torch.optim.Optimizer) -> None:
+        prefix = f"optim.{_check_name(name)}."
         tensors, rest = flatten_optimizer(opt)
-        self.tensors |= {f"optim.{_check_name(name)}.{k}": v for k, v in tensors.items()}
+        self.tensors |= {prefix + k: v for k, v in tensors.items()}
         self.optimizers[name] = rest
 
     def put_generator(self, name: str, gen: np.random.Generator | torch.Generator) -> None:
@@ -132,10 +133,12 @@ class Checkpoint:
         self.tensors[f"rng.{_TORCH_RNG}"] = torch_rng_state()
 
     def put_tensors(self, name: str, tensors: Mapping[str, torch.Tensor]) -> None:
-        self.tensors |= {f"tensor.{_check_name(name)}.{k}": v for k, v in tensors.items()}
+        prefix = f"tensor.{_check_name(name)}."
+        self.tensors |= {prefix + k: v for k, v in tensors.items()}
 
     def put_arrays(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:
-        self.arrays |= {f"{_check_name(name)}.{k}": np.asarray(v) for k, v in arrays.items()}
+        prefix = f"{_check_name(name)}."
+        self.arrays |= {prefix + k: np.asarray(v) for k, v in arrays.items()}
 
     # -- reading --------------------------------------------------------------------------------
     def restore_module(self, name: str, module: nn.Module) -> None:
@@ -200,8 +203,10 @@ class CheckpointStore:
         newer than this one (left by a timeline this run abandoned on resume)."""
         target = self.path(ckpt.step)
         with atomic_dir(target) as tmp:
-            save_tensors(tmp / TENSORS_FILE, ckpt.tensors)
-            save_tensors(tmp / ARRAYS_FILE, ckpt.arrays)
+            # Non-empty metadata: safetensors writes an unreadable header for an empty mapping
+            # with empty metadata.
+            save_tensors(tmp / TENSORS_FILE, ckpt.tensors, metadata={"format": FORMAT})
+            save_tensors(tmp / ARRAYS_FILE, ckpt.arrays, metadata={"format": FORMAT})
             write_json(tmp / META_FILE, {"format": FORMAT, "step": ckpt.step,
                                          "optimizers": ckpt.optimizers,
                                          "generators": ckpt.generators, "meta": ckpt.meta})

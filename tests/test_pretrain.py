@@ -11,7 +11,10 @@ import pytest
 import torch
 
 import skilltree.pretrain as pt
+import skilltree.pretrain.loop as pt_loop
+from skilltree.checkpoint import CheckpointStore, CheckpointWarning
 from skilltree.data.episode import Episode
+from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import ArtifactError
 from skilltree.models.skill_model import SkillModel
 from skilltree.pretrain import PretrainConfig, closed_loop_check, pretrain
@@ -138,8 +141,7 @@ def test_pretrain_writes_model_metrics_and_checkpoint(tmp_path) -> None:
     ):
         assert key in names
     assert (run.path / "tb" / "pretrain").is_dir()
-    assert (run.checkpoints / "pretrain" / "latest.json").exists()
-    assert len(list((run.checkpoints / "pretrain").glob("step_*"))) == 1
+    assert CheckpointStore(run.checkpoints / "pretrain").steps() == [30, 40]  # the last two
     assert (run.path / "pretrain_summary.json").exists()
 
 
@@ -150,7 +152,7 @@ def test_prior_refit_raises_prior_accuracy_and_touches_only_the_prior(tmp_path) 
     pretrain(cfg, eps, None, run, resume=False, progress=False)
     model = SkillModel.load(run.checkpoints / pt.FINAL_MODEL_NAME)
     before = {k: v.clone() for k, v in model.state_dict().items()}
-    train_eps, val_eps = pt.split_by_trajectory(eps, cfg.val_fraction, cfg.seed)
+    train_eps, val_eps = split_by_trajectory(eps, cfg.val_fraction, cfg.seed)
     report = pt.refit_prior(model, train_eps, val_eps, tiny(prior_refit_steps=300,
                                                             prior_refit_lr=3e-2))
     assert report["train_acc_after"] > report["train_acc_before"] + 0.05
@@ -184,17 +186,19 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch, e
     pretrain(cfg, eps, None, full, resume=False, progress=False)
 
     cut = RunDir(tmp_path / "cut")
-    original = pt._track_usage_and_revive
+    original = pt_loop.track_usage_and_revive
+    calls = []
 
-    def crash_at_25(model, opt, out, ts, config):
-        if ts.step == 24:  # the 25th step: after the checkpoint of step 20
+    def crash_at_25(*args):
+        calls.append(1)
+        if len(calls) == 25:  # the 25th step: after the checkpoint of step 20
             raise KeyboardInterrupt
-        return original(model, opt, out, ts, config)
+        return original(*args)
 
-    monkeypatch.setattr(pt, "_track_usage_and_revive", crash_at_25)
+    monkeypatch.setattr(pt_loop, "track_usage_and_revive", crash_at_25)
     with pytest.raises(KeyboardInterrupt):
         pretrain(cfg, eps, None, cut, resume=False, progress=False)
-    monkeypatch.setattr(pt, "_track_usage_and_revive", original)
+    monkeypatch.setattr(pt_loop, "track_usage_and_revive", original)
     assert not (cut.checkpoints / "skill_model.safetensors").exists()
     summary = pretrain(cfg, eps, None, cut, resume=True, progress=False)
     assert summary["resumed_from_step"] == 20
@@ -204,6 +208,27 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch, e
     for name in a:
         assert torch.equal(a[name], b[name]), name
     # The rows logged between the checkpoint and the crash were replaced, not duplicated.
+    assert metric_rows(cut) == metric_rows(full)
+
+
+def test_resume_from_a_truncated_newest_checkpoint_uses_the_previous(tmp_path) -> None:
+    """Killed after the step-30 checkpoint was cut short on disk: resume warns, naming the file,
+    redoes steps 21-30 from the step-20 checkpoint and ends bitwise as an uninterrupted run."""
+    eps = episodes(20)
+    cfg = tiny(lr_schedule="cosine", decoder_steps=4)
+    full = RunDir(tmp_path / "full")
+    pretrain(cfg, eps, None, full, resume=False, progress=False)
+    cut = RunDir(tmp_path / "cut")
+    pretrain(cfg, eps, None, cut, resume=False, progress=False)
+    store = CheckpointStore(cut.checkpoints / "pretrain")
+    assert store.steps() == [20, 30]
+    bad = store.path(30) / "tensors.safetensors"
+    bad.write_bytes(bad.read_bytes()[: bad.stat().st_size // 2])
+    with pytest.warns(CheckpointWarning, match=str(bad)):
+        summary = pretrain(cfg, eps, None, cut, resume=True, progress=False)
+    assert summary["resumed_from_step"] == 20
+    a, b = final_state(full), final_state(cut)
+    assert all(torch.equal(a[n], b[n]) for n in a)
     assert metric_rows(cut) == metric_rows(full)
 
 
@@ -295,16 +320,14 @@ def test_closed_loop_check_reproduces_point_world_demos(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_default_minikitchen_run_uses_most_codes_and_reproduces_demos(tmp_path) -> None:
-    """The default Stage-1 run on 600 MiniKitchen play trajectories (~5 min on 2 free cores).
-
-    Measured: 16/16 codes, reproduction 0.635 (the brief's target is 0.8, not reached); the
-    bound below guards against regressions, it is not the target.
-    """
+    """The default Stage-1 run on 600 MiniKitchen play trajectories (minutes; the measured
+    numbers are in docs/design.md, "Training machinery"). The bounds guard against
+    regressions; they are not targets."""
     demonstrator = pytest.importorskip("skilltree.envs.demonstrator")
     from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS
 
     train = demonstrator.generate_play_episodes(600, seed=0)
-    # One thread: on a shared, oversubscribed machine two OpenMP threads ran ~14x slower.
+    # One thread: thread contention on a shared machine costs more than it gains.
     summary = pretrain(
         PretrainConfig(num_threads=1),
         train,

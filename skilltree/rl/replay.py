@@ -1,4 +1,4 @@
-"""A NumPy ring buffer of high-level transitions, seeded, saved pickle-free for exact resume.
+"""A NumPy ring buffer of high-level transitions, seeded, checkpointed pickle-free for exact resume.
 
 A transition is ``(s, k, r+, s', terminated, truncated, n_steps)``: the raw state where skill k
 was chosen, the summed reward of the env steps the skill ran, the state where it stopped, the
@@ -8,14 +8,12 @@ Raw states are stored (not normalised ones) so the buffer does not depend on the
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
+from skilltree.checkpoint import Checkpoint
 from skilltree.errors import ArtifactError
-from skilltree.io import load_tensors, read_json, save_tensors, write_json
 from skilltree.seeding import numpy_rng_state, restore_numpy_rng
 
 
@@ -97,30 +95,26 @@ class ReplayBuffer:
         return Batch(**{name: self._data[name][order] for name in _FIELDS})
 
     # -- persistence ----------------------------------------------------------------------------
-    def state_json(self) -> dict[str, Any]:
-        return {"capacity": self.capacity, "obs_dim": self.obs_dim, "pos": self.pos,
-                "size": self.size, "rng": numpy_rng_state(self.rng)}
-
-    def save(self, directory: str | os.PathLike[str]) -> None:
-        """Write ``replay.safetensors`` (the filled rows) and ``replay.json`` (counters, RNG)."""
-        directory = Path(directory)
-        save_tensors(directory / "replay.safetensors",
-                     {name: self._data[name][: self.size] for name in _FIELDS})
-        write_json(directory / "replay.json", self.state_json())
+    def put(self, ckpt: Checkpoint, name: str = "replay") -> None:
+        """Add the filled rows (arrays ``<name>.<field>``) and counters + RNG (meta ``name``)."""
+        ckpt.put_arrays(name, {field: self._data[field][: self.size] for field in _FIELDS})
+        ckpt.meta[name] = {"capacity": self.capacity, "obs_dim": self.obs_dim, "pos": self.pos,
+                           "size": self.size, "rng": numpy_rng_state(self.rng)}
 
     @classmethod
-    def load(cls, directory: str | os.PathLike[str]) -> ReplayBuffer:
-        """Rebuild a buffer written by `save`, RNG state included."""
-        directory = Path(directory)
-        meta = read_json(directory / "replay.json")
-        arrays = load_tensors(directory / "replay.safetensors", as_numpy=True)
+    def restore(cls, ckpt: Checkpoint, name: str = "replay") -> ReplayBuffer:
+        """Rebuild a buffer that `put` added to ``ckpt``, RNG state included."""
+        where = f"{ckpt.path}: replay {name!r}"
+        if name not in ckpt.meta:
+            raise ArtifactError(f"{where} missing")
+        meta = ckpt.meta[name]
+        arrays = ckpt.get_arrays(name)
         buf = cls(meta["capacity"], meta["obs_dim"])
         size = int(meta["size"])
-        for name in _FIELDS:
-            if name not in arrays or len(arrays[name]) != size:
-                raise ArtifactError(f"{directory}/replay.safetensors: field {name!r} missing or "
-                                    f"not {size} rows long")
-            buf._data[name][:size] = arrays[name]
+        for field in _FIELDS:
+            if field not in arrays or len(arrays[field]) != size:
+                raise ArtifactError(f"{where}: field {field!r} missing or not {size} rows long")
+            buf._data[field][:size] = arrays[field]
         buf.size, buf.pos = size, int(meta["pos"])
         buf.rng = restore_numpy_rng(meta["rng"])
         return buf

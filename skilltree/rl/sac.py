@@ -1,8 +1,8 @@
 """Stage 2: discrete SAC with a skill prior, training a soft-decision-tree high-level policy.
 
-Reads top to bottom: `TrainConfig`, the agent (`SkillSAC`: networks, one gradient update),
-its pickle-free state, `SkillSACLearner` (the agent in the shape of the online loop shared with
-the baselines, `skilltree.rl.loop.train_online`) and `train`.
+Reads top to bottom: the agent (`SkillSAC`: networks, one gradient update), `SkillSACLearner`
+(the agent in the shape of the online loop shared with the baselines,
+`skilltree.rl.loop.train_online`), the policy artifacts and `train`.
 
 - Policy ``pi_h(k|s)``: a `SoftDecisionTree` over normalised states, initialised from the frozen
   skill prior. Prior and decoder stay frozen; the codebook is a trainable copy (fine-tuned by
@@ -10,24 +10,19 @@ the baselines, `skilltree.rl.loop.train_online`) and `train`.
 - Losses (`skilltree.rl.losses`) use exact expectations over the K skills; alpha is tuned toward
   the target divergence ``delta`` with KL(pi || prior).
 - Critic (`skilltree.rl.critic`): twin factorised critics Q(s, z) = <phi(s), psi(z)> + b(s),
-  stacked so each layer of both runs as one batched matmul. One full update (critics, policy +
-  codebook, alpha, targets; batch 256, D = 13, K = 16, Dz = 10, depth-6 tree, layer norm) costs
-  21.1 ms with 2 x 256 trunks and 47.5 ms with the authors' 5 x 256 on one torch thread, 14.9 ms
-  (2 x 256) on two (idle 2-core dev box, `benchmarks/bench_sac_update.py`). An early
-  measurement under a load average of ~3 put the alternatives at: K-headed Q(s) -> R^K ~8%
-  cheaper than factorised (but no gradient to the codebook), MLP(cat(s, z)) over all K skills
-  ~16x dearer. Lower ``updates_per_step`` or the critic size to trade sample efficiency for
-  wall time.
+  stacked so each layer of both runs as one batched matmul, the cheapest form that still passes
+  a gradient to the codebook (costs: docs/design.md, "Training machinery"). Lower
+  ``updates_per_step`` or the critic size to trade sample efficiency for wall time.
 - One update builds all three losses from the same parameters and steps them together with one
   backward pass and one Adam over named parameter groups (as the original SAC does); the policy
   reuses the critic step's trunk outputs and the frozen prior's log-probabilities are computed
   once per batch.
-- Exact resume: a checkpoint holds networks, optimiser states (tensors in safetensors, the rest
-  JSON), alpha, counters, the replay buffer, every RNG (NumPy Generator states as JSON, the torch
-  RNG as a tensor) and the in-flight rollout (env state via ``get_state``). A run killed after a
-  checkpoint and resumed ends with bitwise the same parameters as an uninterrupted one on CPU.
+- Exact resume: the learner adds networks, the optimiser and the replay buffer to the loop's
+  checkpoints (`skilltree.checkpoint`), which also hold counters, every RNG and the in-flight
+  rollout, so a run killed after a checkpoint and resumed ends with bitwise the same parameters
+  as an uninterrupted one on CPU.
 
-Artifacts: ``checkpoints/train/`` (the resumable state, replaced atomically) and, at the end,
+Artifacts: ``checkpoints/train/`` (the loop's last two checkpoints) and, at the end,
 ``checkpoints/policy_tree.json`` (the trained tree, `SoftDecisionTree.to_json`) and
 ``checkpoints/policy_codebook.safetensors`` (the fine-tuned codebook, key ``codebook``); read both
 with `load_trained_policy`. With ``keep_best`` (default) these are the best periodic evaluation's
@@ -41,12 +36,13 @@ import copy
 import math
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch
 from torch import nn
 
+from skilltree.checkpoint import Checkpoint
 from skilltree.config.train import TrainConfig
 from skilltree.errors import SkillTreeError
 from skilltree.io import load_tensors, read_json, save_tensors, write_json
@@ -58,6 +54,7 @@ from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.runs import RunDir
 from skilltree.seeding import seed_everything
+from skilltree.threads import torch_threads
 
 
 class SkillModelLike(Protocol):
@@ -81,6 +78,23 @@ def frozen(params: Sequence[nn.Parameter]) -> Iterator[None]:
     finally:
         for p in params:
             p.requires_grad_(True)
+
+
+class TensorBatch(NamedTuple):
+    """A replay `Batch` as torch tensors, states normalised, with the frozen prior's
+    log-probabilities at both states (computed once per batch, used by two losses)."""
+
+    obs: torch.Tensor
+    skill: torch.Tensor
+    reward: torch.Tensor
+    next_obs: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    n_steps: torch.Tensor
+    log_prior: torch.Tensor
+    """(B, K) log prior(k | s)."""
+    log_prior_next: torch.Tensor
+    """(B, K) log prior(k | s')."""
 
 
 class SkillSAC(nn.Module):
@@ -166,26 +180,27 @@ class SkillSAC(nn.Module):
         """``id(parameter) -> learning rate`` over every optimised parameter."""
         return {id(p): g["lr"] for g in self.opt.param_groups for p in g["params"]}
 
-    def batch_tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
+    def batch_tensors(self, batch: Batch) -> TensorBatch:
         """Replay batch -> torch tensors, states normalised as the prior saw them in Stage 1,
         plus the frozen prior's log-probabilities at both states (one forward pass)."""
         t = {name: torch.from_numpy(np.asarray(v)) for name, v in batch._asdict().items()}
-        t["obs"] = self.normalize_obs(t["obs"].float()).detach()
-        t["next_obs"] = self.normalize_obs(t["next_obs"].float()).detach()
+        obs = self.normalize_obs(t.pop("obs").float()).detach()
+        next_obs = self.normalize_obs(t.pop("next_obs").float()).detach()
         with torch.no_grad():
-            both = self.prior.log_probs(torch.cat([t["obs"], t["next_obs"]]))
-        t["log_prior"], t["log_prior_next"] = both.split(len(t["obs"]))
-        return t
+            both = self.prior.log_probs(torch.cat([obs, next_obs]))
+        log_prior, log_prior_next = both.split(len(obs))
+        return TensorBatch(obs=obs, next_obs=next_obs, log_prior=log_prior,
+                           log_prior_next=log_prior_next, **t)
 
     @torch.no_grad()
-    def td_target(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+    def td_target(self, b: TensorBatch) -> torch.Tensor:
         """The critic target of a tensor batch (see `losses.soft_target`), (B,)."""
         cfg = self.config
-        q_next = self.critic_target.combine(self.critic_target.trunk(b["next_obs"]),
+        q_next = self.critic_target.combine(self.critic_target.trunk(b.next_obs),
                                             self.codebook.detach())
-        discount = losses.step_discount(cfg.gamma, b["n_steps"], cfg.skill_horizon)
-        return losses.soft_target(b["reward"], b["terminated"], discount,
-                                  self.policy.log_probs(b["next_obs"]), b["log_prior_next"],
+        discount = losses.step_discount(cfg.gamma, b.n_steps, cfg.skill_horizon)
+        return losses.soft_target(b.reward, b.terminated, discount,
+                                  self.policy.log_probs(b.next_obs), b.log_prior_next,
                                   q_next.min(0).values, self.alpha.detach())
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -197,18 +212,18 @@ class SkillSAC(nn.Module):
         """
         cfg, b = self.config, self.batch_tensors(batch)
         alpha = self.alpha.detach()
-        log_prior = b["log_prior"]
+        log_prior = b.log_prior
 
         # Critics: exact soft target over all K next skills, clipped double-Q.
         target = self.td_target(b)
-        trunk = self.critic.trunk(b["obs"])
+        trunk = self.critic.trunk(b.obs)
         q = self.critic.combine(trunk, self.codebook.detach())  # (2, B, K)
-        k = b["skill"].view(1, -1, 1).expand(2, -1, 1)
+        k = b.skill.view(1, -1, 1).expand(2, -1, 1)
         q_taken = q.gather(2, k).squeeze(2)
         critic_loss = losses.critic_loss((q_taken[0], q_taken[1]), target)
 
         # Policy (and codebook through psi): the critic is held fixed but differentiable.
-        log_pi = self.policy.log_probs(b["obs"])
+        log_pi = self.policy.log_probs(b.obs)
         with frozen(self._critic_params):
             q_pi = self.critic.combine(trunk.detach(), self.codebook).min(0).values
             policy_loss = losses.policy_loss(log_pi, log_prior, q_pi, alpha)
@@ -242,65 +257,6 @@ def nearest_code_distance(codebook: torch.Tensor) -> torch.Tensor:
     dist = torch.cdist(codebook, codebook)
     dist.fill_diagonal_(float("inf"))
     return dist.min(dim=1).values
-
-
-# -- optimiser state, pickle-free ---------------------------------------------------------------
-def optimizer_to_flat(name: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor],
-                                                                       dict[str, Any]]:
-    """Split ``opt.state_dict()`` into safetensors-ready tensors and a JSON remainder."""
-    sd = opt.state_dict()
-    tensors: dict[str, torch.Tensor] = {}
-    rest: dict[str, Any] = {"param_groups": sd["param_groups"], "state": {}}
-    for pid, st in sd["state"].items():
-        rest["state"][str(pid)] = {}
-        for key, value in st.items():
-            if isinstance(value, torch.Tensor):
-                tensors[f"{name}.{pid}.{key}"] = value
-            else:
-                rest["state"][str(pid)][key] = value
-    return tensors, rest
-
-
-def optimizer_from_flat(name: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
-                        rest: dict[str, Any]) -> None:
-    state: dict[int, dict[str, Any]] = {int(pid): dict(st) for pid, st in rest["state"].items()}
-    for key, value in tensors.items():
-        prefix, pid, field = key.split(".", 2)
-        if prefix == name:
-            state.setdefault(int(pid), {})[field] = value
-    groups = [dict(g, betas=tuple(g["betas"])) if "betas" in g else g
-              for g in rest["param_groups"]]
-    opt.load_state_dict({"state": state, "param_groups": groups})
-
-
-def save_agent_state(directory: Path, module: nn.Module,
-                     optimizers: dict[str, torch.optim.Optimizer] | None = None,
-                     extra: dict[str, torch.Tensor] | None = None) -> None:
-    """Write a learner's whole trainable state, pickle-free: ``agent.safetensors`` (module
-    state dict, optimiser tensors, ``extra``) and ``agent.json`` (the optimisers' remainder)."""
-    tensors = {f"module.{k}": v for k, v in module.state_dict().items()}
-    opt_json = {}
-    for name, opt in (optimizers or {}).items():
-        t, rest = optimizer_to_flat(name, opt)
-        tensors |= {f"opt.{k}": v for k, v in t.items()}
-        opt_json[name] = rest
-    tensors |= {f"extra.{k}": v for k, v in (extra or {}).items()}
-    save_tensors(directory / "agent.safetensors", tensors)
-    write_json(directory / "agent.json", {"optimizers": opt_json})
-
-
-def load_agent_state(directory: Path, module: nn.Module,
-                     optimizers: dict[str, torch.optim.Optimizer] | None = None
-                     ) -> dict[str, torch.Tensor]:
-    """Restore what `save_agent_state` wrote into ``module`` and ``optimizers``; return the
-    ``extra`` tensors."""
-    tensors = load_tensors(directory / "agent.safetensors")
-    meta = read_json(directory / "agent.json")
-    module.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("module.")})
-    opt_tensors = {k[4:]: v for k, v in tensors.items() if k.startswith("opt.")}
-    for name, opt in (optimizers or {}).items():
-        optimizer_from_flat(name, opt, opt_tensors, meta["optimizers"][name])
-    return {k[6:]: v for k, v in tensors.items() if k.startswith("extra.")}
 
 
 # -- the learner train_online drives -----------------------------------------------------------
@@ -345,13 +301,17 @@ class SkillSACLearner:
                                            if k.startswith("policy.")})
         self.agent.codebook.copy_(state["codebook"])
 
-    def save(self, directory: Path) -> None:
-        save_agent_state(directory, self.agent, self.agent.optimizers())
-        self.replay.save(directory)
+    def save(self, ckpt: Checkpoint) -> None:
+        ckpt.put_module("agent", self.agent)
+        for name, opt in self.agent.optimizers().items():
+            ckpt.put_optimizer(name, opt)
+        self.replay.put(ckpt)
 
-    def load(self, directory: Path) -> None:
-        load_agent_state(directory, self.agent, self.agent.optimizers())
-        self.replay = ReplayBuffer.load(directory)
+    def load(self, ckpt: Checkpoint) -> None:
+        ckpt.restore_module("agent", self.agent)
+        for name, opt in self.agent.optimizers().items():
+            ckpt.restore_optimizer(name, opt)
+        self.replay = ReplayBuffer.restore(ckpt)
 
     def progress_info(self) -> str:
         return f"alpha {float(self.agent.alpha):.3g}"
@@ -403,9 +363,7 @@ def train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFact
     if isinstance(skill_model, nn.Module):
         skill_model.eval()  # the decoder runs in inference mode (BatchNorm running stats)
 
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(config.num_threads)
-    try:
+    with torch_threads(config.num_threads):
         seed_everything(config.seed)
         agent = SkillSAC(skill_model, config)
         replay = ReplayBuffer(config.replay_capacity, agent.prior.in_features,
@@ -415,8 +373,6 @@ def train(config: TrainConfig, skill_model: SkillModelLike, env_factory: EnvFact
         out = train_online(learner, config, env_factory, run_dir, progress=progress,
                            resume=resume,
                            on_last=lambda _: _write_policy(agent, policy_paths(run_dir, "last")))
-    finally:
-        torch.set_num_threads(prev_threads)
     # train_online left the selected policy in the agent (the best one under keep_best).
     _write_policy(agent, policy_paths(run_dir))
     if config.keep_best:

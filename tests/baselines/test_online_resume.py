@@ -16,6 +16,7 @@ from skilltree.baselines.spirl import (
     SquashedGaussianSAC,
 )
 from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior
+from skilltree.checkpoint import CheckpointStore
 from skilltree.envs.minikitchen import BatchedMiniKitchen
 from skilltree.errors import ArtifactError
 from skilltree.models.skill_model import SkillModel, SkillModelConfig
@@ -76,7 +77,7 @@ def test_train_online_resume_equals_uninterrupted(tmp_path, case, kill_after) ->
 
     with pytest.raises(kill_after.Killed):
         train_online(make(cfg), cfg, killing_factory, killed_dir, progress=False)
-    assert (killed_dir.checkpoints / "train" / "online.json").exists()
+    assert CheckpointStore(killed_dir.checkpoints / "train").steps()  # killed after one
     resumed = make(cfg)
     out_resumed = train_online(resumed, cfg, factory, killed_dir, progress=False, resume=True)
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from skilltree.checkpoint import CheckpointStore, CheckpointWarning
 from skilltree.envs.minikitchen import BatchedMiniKitchen
-from skilltree.io import read_json, write_json
 from skilltree.rl import loop
 from skilltree.rl.sac import TrainConfig
 from skilltree.runs import RunDir
@@ -42,11 +42,11 @@ class _CountingLearner:
     def load_policy_state(self, state) -> None:
         self.updates = int(state["updates"])
 
-    def save(self, directory) -> None:
-        write_json(directory / "counter.json", {"updates": self.updates})
+    def save(self, ckpt) -> None:
+        ckpt.meta["counter"] = self.updates
 
-    def load(self, directory) -> None:
-        self.updates = read_json(directory / "counter.json")["updates"]
+    def load(self, ckpt) -> None:
+        self.updates = ckpt.meta["counter"]
 
 
 @pytest.mark.parametrize("keep_best", [True, False])
@@ -72,3 +72,31 @@ def test_train_online_keeps_the_best_evaluated_policy(tmp_path, monkeypatch, kee
         assert learner.updates == 112  # the learner holds the selected policy
     else:
         assert out["selected_step"] == 1680 and learner.updates == 168
+
+
+def test_resume_skips_a_truncated_newest_checkpoint(tmp_path, monkeypatch) -> None:
+    """The newest checkpoint cut short on disk: resume warns naming the file, continues from
+    the one before, and ends as the uninterrupted run did."""
+
+    def scripted(learner, env, episodes, seed):  # a score that depends on the training so far
+        return {"": {"acs_mean": float(learner.updates % 7)}}
+
+    monkeypatch.setattr(loop, "evaluate_modes", scripted)
+    cfg = TrainConfig(num_envs=2, total_env_steps=1680, eval_every=560, checkpoint_every=560,
+                      warmup_transitions=0, log_every=560)
+
+    def factory(n, s):
+        return BatchedMiniKitchen(n, seed=s)
+
+    run = RunDir(tmp_path / "run")
+    full = loop.train_online(_CountingLearner(), cfg, factory, run, progress=False)
+    store = CheckpointStore(run.checkpoints / "train")
+    assert store.steps() == [1120, 1680]
+    newest = store.path(1680) / "tensors.safetensors"
+    newest.write_bytes(newest.read_bytes()[:100])
+    learner = _CountingLearner()
+    with pytest.warns(CheckpointWarning, match=str(newest)):
+        again = loop.train_online(learner, cfg, factory, run, progress=False, resume=True)
+    for key in ("env_steps", "transitions", "updates", "eval", "eval_last", "selected_step"):
+        assert again[key] == full[key], key
+    assert store.steps() == [1120, 1680] and store.load().step == 1680  # rewritten whole

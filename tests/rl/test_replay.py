@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from skilltree.checkpoint import Checkpoint, CheckpointStore
+from skilltree.errors import ArtifactError
 from skilltree.rl.replay import ReplayBuffer
 
 
@@ -47,8 +49,11 @@ def test_save_load_round_trip_continues_identically(tmp_path) -> None:
     _add(buf, 0, 6)
     _add(buf, 6, 5)  # wrapped: pos != size
     buf.sample(5)
-    buf.save(tmp_path)
-    other = ReplayBuffer.load(tmp_path)
+    store = CheckpointStore(tmp_path)
+    ckpt = Checkpoint(step=1)
+    buf.put(ckpt)
+    store.save(ckpt)
+    other = ReplayBuffer.restore(store.load())
     assert (other.capacity, other.pos, other.size) == (buf.capacity, buf.pos, buf.size)
     for x, y in zip(buf.contents(), other.contents(), strict=True):
         np.testing.assert_array_equal(x, y)
@@ -58,6 +63,10 @@ def test_save_load_round_trip_continues_identically(tmp_path) -> None:
     _add(buf, 20, 2)
     _add(other, 20, 2)
     np.testing.assert_array_equal(buf.contents().obs, other.contents().obs)
+    short = store.load()
+    short.arrays["replay.obs"] = short.arrays["replay.obs"][:-1]
+    with pytest.raises(ArtifactError, match="'obs' missing or not 8 rows long"):
+        ReplayBuffer.restore(short)
 
 
 def test_add_rejects_bad_shapes_and_oversized_batches() -> None:

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+from skilltree.checkpoint import CheckpointStore
 from skilltree.errors import ArtifactError, SkillTreeError
-from skilltree.io import load_tensors, read_json
+from skilltree.io import read_json
 from skilltree.rl import losses
 from skilltree.rl.replay import Batch
 from skilltree.rl.rollout import run_episodes, summarize, tree_selector
@@ -125,9 +126,9 @@ def test_td_target_bootstraps_on_truncation_not_termination(fake_skill_model) ->
     b = agent.batch_tensors(batch)
     y = agent.td_target(b)
     with torch.no_grad():
-        q1, q2 = agent.critic_target(b["next_obs"][:1], agent.codebook)
-        v = losses.soft_value(agent.policy.log_probs(b["next_obs"][:1]),
-                              agent.prior.log_probs(b["next_obs"][:1]), torch.minimum(q1, q2),
+        q1, q2 = agent.critic_target(b.next_obs[:1], agent.codebook)
+        v = losses.soft_value(agent.policy.log_probs(b.next_obs[:1]),
+                              agent.prior.log_probs(b.next_obs[:1]), torch.minimum(q1, q2),
                               agent.alpha)
     assert abs(v.item()) > 1e-3
     assert y[0].item() == pytest.approx(0.5)  # terminated: no bootstrap
@@ -227,6 +228,11 @@ def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, 
     assert read_json(tmp_path / "last" / "checkpoints" / "policy_tree.json") == trees[-1]
 
 
+def _final_tensors(run):
+    """Everything the final checkpoint holds as torch tensors (networks, optimiser, RNGs)."""
+    return CheckpointStore(run / "checkpoints" / "train").load().tensors
+
+
 def _metric_rows(path):
     return [(r["stage"], r["step"], r["name"], r["value"]) for r in read_metrics(path)
             if r["name"] != "charts/env_steps_per_s"]
@@ -258,14 +264,13 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_
 
     with pytest.raises(kill_after.Killed):
         train(cfg, model(), killing_factory, tmp_path / "b", progress=False)
-    ckpt = read_json(tmp_path / "b" / "checkpoints" / "train" / "online.json")
-    assert 0 < ckpt["state"]["steps"] < cfg.total_env_steps
+    ckpt = CheckpointStore(tmp_path / "b" / "checkpoints" / "train").load()
+    assert 0 < ckpt.meta["loop"]["steps"] < cfg.total_env_steps
     b = train(cfg, model(), factory, tmp_path / "b", resume=True, progress=False)
 
     for key in ("env_steps", "transitions", "updates", "alpha", "eval"):
         assert a[key] == b[key], key
-    sa = load_tensors(tmp_path / "a" / "checkpoints" / "train" / "agent.safetensors")
-    sb = load_tensors(tmp_path / "b" / "checkpoints" / "train" / "agent.safetensors")
+    sa, sb = _final_tensors(tmp_path / "a"), _final_tensors(tmp_path / "b")
     assert sa.keys() == sb.keys()
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
@@ -322,7 +327,6 @@ def test_real_skill_model_and_minikitchen_train_and_resume(tmp_path, kill_after)
         train(cfg, model(), killing_factory, tmp_path / "b", progress=False)
     b = train(cfg, model(), factory, tmp_path / "b", resume=True, progress=False)
     assert a["eval"] == b["eval"] and a["updates"] == b["updates"]
-    sa = load_tensors(tmp_path / "a" / "checkpoints" / "train" / "agent.safetensors")
-    sb = load_tensors(tmp_path / "b" / "checkpoints" / "train" / "agent.safetensors")
+    sa, sb = _final_tensors(tmp_path / "a"), _final_tensors(tmp_path / "b")
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k

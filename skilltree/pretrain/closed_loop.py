@@ -1,0 +1,145 @@
+"""The closed-loop check of Stage 1: do the learned skills, executed by the decoder in the
+environment, redo what the demonstrations did?
+
+Reconstruction loss scores the decoder on demonstration states only; executing the skills from
+the demonstrations' own start states also exposes compounding errors, which is what Stage 2's
+policy will face.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from skilltree.data.episode import Episode
+from skilltree.envs.minikitchen import SUBTASKS, BatchedMiniKitchen
+from skilltree.errors import DatasetError
+from skilltree.models.skill_model import SkillModel
+
+
+def _default_env_factory(num_envs: int, max_steps: int) -> Any:
+    return BatchedMiniKitchen(num_envs=num_envs, tasks=(), max_episode_steps=max_steps, seed=0)
+
+
+def _subtask_names(n: int) -> list[str]:
+    if len(SUBTASKS) == n:
+        return list(SUBTASKS)
+    return [f"subtask_{j}" for j in range(n)]
+
+
+@torch.no_grad()
+def closed_loop_check(
+    skill_model: SkillModel,
+    episodes: Sequence[Episode],
+    env_factory: Callable[[int, int], Any] | None = None,
+    subtask_names: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """Re-execute demonstrations as skill sequences and count the subtasks done again.
+
+    For each demonstration (T actions): encode the consecutive windows t = 0, h, 2h, ... (the last,
+    partial one is encoded from the window ending at T), reset an env to the demonstration's first
+    state (`reset_to_observations`), and run the decoder for T steps, switching skill every h
+    steps, all demonstrations batched. The demonstration's own completions come from replaying
+    its recorded actions open loop from the same start state. Reported: the fraction of
+    (demonstration, subtask) completions that the skill replay also achieves (within the
+    demonstration's length), overall, per subtask and by the position of the subtask in the
+    demonstration's completion order; the fraction of demonstrations fully reproduced; extra
+    completions; the number of distinct skills the demonstrations were encoded with.
+
+    `env_factory(num_envs, max_episode_steps)` must return a batched env with
+    `reset_to_observations(obs)`, `step(actions) -> (obs, r, term, trunc, info)` and
+    `info["subtask_done"]` (N, S); default: MiniKitchen in play mode.
+    """
+    h = skill_model.config.horizon
+    demos = [ep for ep in episodes if ep.length >= h]
+    if not demos:
+        raise DatasetError(f"closed_loop_check: no episode with at least h={h} actions")
+    n = len(demos)
+    lengths = np.array([ep.length for ep in demos])
+    t_max = int(lengths.max())
+    make_env = env_factory or _default_env_factory
+
+    # Skill index of every executed segment j of every demo, encoded in one batch.
+    n_seg = (lengths + h - 1) // h
+    starts = [
+        min(j * h, int(length) - h)
+        for length, s in zip(lengths, n_seg, strict=True)
+        for j in range(int(s))
+    ]
+    owners = np.repeat(np.arange(n), n_seg)
+    obs_w = np.stack(
+        [demos[i].observations[t : t + h + 1] for i, t in zip(owners, starts, strict=True)]
+    )
+    act_w = np.stack([demos[i].actions[t : t + h] for i, t in zip(owners, starts, strict=True)])
+    was_training = skill_model.training
+    skill_model.eval()
+    seg_idx = skill_model.skill_index(torch.from_numpy(obs_w), torch.from_numpy(act_w))
+    table = torch.zeros(n, int(n_seg.max()), dtype=torch.long)
+    seg_pos = np.concatenate([np.arange(s) for s in n_seg])
+    table[torch.from_numpy(owners), torch.from_numpy(seg_pos)] = seg_idx
+
+    first_obs = np.stack([ep.observations[0] for ep in demos]).astype(np.float32)
+    padded_actions = np.zeros((n, t_max, demos[0].actions.shape[1]), dtype=np.float32)
+    for i, ep in enumerate(demos):
+        padded_actions[i, : ep.length] = ep.actions
+
+    def run(policy: Callable[[np.ndarray, int], np.ndarray]) -> np.ndarray:
+        """(N, S) step at which each subtask was first completed within the demo's length, or
+        -1 if it was not."""
+        env = make_env(n, t_max + 1)
+        obs = env.reset_to_observations(first_obs)
+        first = None
+        for t in range(t_max):
+            obs, _, _, _, info = env.step(policy(obs, t))
+            done = np.asarray(info["subtask_done"], dtype=bool)
+            if first is None:
+                first = np.full(done.shape, -1, dtype=np.int64)
+            first[done & (first < 0) & (t < lengths)[:, None]] = t
+        return first
+
+    def skills(obs: np.ndarray, t: int) -> np.ndarray:
+        z = skill_model.codebook[table[:, min(t // h, table.shape[1] - 1)]]
+        return skill_model.decode(torch.from_numpy(np.asarray(obs, dtype=np.float32)), z).numpy()
+
+    demo_first = run(lambda obs, t: padded_actions[:, t])
+    skill_first = run(skills)
+    skill_model.train(was_training)
+    demo_done, skill_done = demo_first >= 0, skill_first >= 0
+
+    # Rate by position in the demonstration's own completion order: a failed early subtask
+    # leaves later skills acting from states the demonstration never visited.
+    order = np.argsort(np.where(demo_done, demo_first, np.iinfo(np.int64).max), axis=1)
+    by_order = []
+    for r in range(min(order.shape[1], int(demo_done.sum(1).max(initial=0)))):
+        j = order[:, r]
+        has = demo_done[np.arange(n), j]
+        by_order.append(float(skill_done[np.arange(n), j][has].mean()) if has.any() else None)
+
+    names = list(subtask_names) if subtask_names is not None else _subtask_names(demo_done.shape[1])
+    wanted = demo_done.sum()
+    hit = (demo_done & skill_done).sum()
+    per_subtask = {
+        name: {
+            "demos": int(demo_done[:, j].sum()),
+            "reproduced": int((demo_done & skill_done)[:, j].sum()),
+            "rate": float((demo_done & skill_done)[:, j].sum() / demo_done[:, j].sum())
+            if demo_done[:, j].any()
+            else None,
+        }
+        for j, name in enumerate(names)
+    }
+    full = np.all(skill_done | ~demo_done, axis=1)
+    return {
+        "episodes": n,
+        "demo_completions": int(wanted),
+        "reproduced_completions": int(hit),
+        "reproduction_rate": float(hit / wanted) if wanted else None,
+        "episodes_fully_reproduced": float(full.mean()),
+        "extra_completions": int((skill_done & ~demo_done).sum()),
+        "per_subtask": per_subtask,
+        "rate_by_completion_order": by_order,
+        "skills_used": int(torch.unique(seg_idx).numel()),
+    }
