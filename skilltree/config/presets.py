@@ -39,8 +39,9 @@ class EnvPreset:
 _MINIKITCHEN_COMMON: dict[str, Any] = {
     # 2,400 play trajectories (352k steps; generated in ~24 s on one core). The skills' closed
     # loop is data-bound: on 200 fresh demonstrations (seed 0, 12,000 pretrain steps,
-    # `python -m skilltree.pretrain`) 600 trajectories reproduce 74.6% of the completions, 1,200
-    # 78.7%, 2,400 84.8%, while more steps (18,000: 74.8%) or a wider decoder did not help.
+    # `benchmarks/pretrain_closed_loop.py`) 600 trajectories reproduce 74.6% of the
+    # completions, 1,200 78.7%, 2,400 84.8%, while more steps (18,000: 74.8%) or a wider
+    # decoder did not help.
     "collect": {"episodes": 2400},
     "pretrain": {"num_skills": 16},
     # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
