@@ -1,9 +1,9 @@
 """Stage 0: generate a task-agnostic play dataset with the scripted demonstrator.
 
-The paper learns from human "kitchen-mixed" play; no dataset can be downloaded here, so every
-environment family generates its own with a noisy scripted expert and writes it as a Minari
-dataset. The expert's subtask label at each step is stored for later checks of what the learned
-skills mean; it is never used for training.
+The paper learns from human "kitchen-mixed" play; instead, every environment family here
+generates its own with a noisy scripted expert (so a run needs no download) and writes it as a
+Minari dataset. The expert's subtask label at each step is stored for later checks of what the
+learned skills mean; it is never used for training.
 
 Families: `minikitchen` (the NumPy demonstrator, one process) and `kitchen` (Franka Kitchen's
 scripted IK experts, `skilltree.envs.franka`, in `workers` processes; needs the `kitchen`
@@ -78,8 +78,9 @@ def _collect_kitchen(
     """Franka Kitchen play data from the scripted IK experts, in `config.workers` processes.
 
     Each trajectory does 2-4 random subtasks in a random feasible order (never exactly MKBL or
-    MLSH), capped at the generator's `PLAY_MAX_STEPS` (520; a 4-subtask chain takes ~320 steps,
-    at most ~400 measured), named observation layout (39 features).
+    MLSH), capped at the generator's `PLAY_MAX_STEPS` (520, above the longest 4-subtask chain;
+    docs/design.md, "Franka Kitchen: horizon, experts and data"), named observation layout
+    (39 features).
     """
     try:
         from skilltree.envs.franka import (

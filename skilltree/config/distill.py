@@ -26,10 +26,10 @@ class DistillConfig:
     criterion: Literal["best", "gini", "entropy", "log_loss"] = "best"
     """Split criterion of the CART. The paper uses gini; "best" fits one tree with gini and one
     with entropy and keeps the one that agrees more with its training targets (ties: gini), at
-    the same depth budget. Greedy CART is myopic: on some roll-out sets gini's first splits lead
-    it into a much worse tree (measured, MiniKitchen-MLSH seed 1 of sweep table1-v2: training
-    agreement 0.83 with gini, 0.99 with entropy; MKBL seed 1 the reverse, 0.96 vs 0.92). The
-    choice never looks at the held-out trajectories, so `fidelity` stays an unbiased measure."""
+    the same depth budget. Greedy CART is myopic: on some roll-out sets one criterion's first
+    splits lead it into a much worse tree than the other's (docs/design.md, "Split criterion of
+    the distilled tree"). The choice never looks at the held-out trajectories, so `fidelity`
+    stays an unbiased measure."""
     labels: Literal["most_likely", "sampled"] = "most_likely"
     """Training targets: the policy's argmax skill, or the skill it actually executed (sampled,
     the authors' code). Fidelity is always measured against the most likely skill."""

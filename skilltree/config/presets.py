@@ -3,7 +3,8 @@
 A preset names an environment (a Gymnasium id plus an ordered task), the play dataset it learns
 from, and the hyperparameters that differ between environments (number of skills K, target
 divergence delta, the data-cleaning threshold). A budget scales the work of every stage; `default`
-is what the README's numbers use, `tiny` is a smoke test that finishes in seconds.
+is the full preset the README's results use, `tiny` is a smoke test that finishes in
+seconds. Why each default is what it is: docs/design.md.
 """
 
 from __future__ import annotations
@@ -37,26 +38,19 @@ class EnvPreset:
 
 
 _MINIKITCHEN_COMMON: dict[str, Any] = {
-    # 2,400 play trajectories (352k steps; generated in ~24 s on one core). The skills' closed
-    # loop is data-bound: on 200 fresh demonstrations (seed 0, 12,000 pretrain steps,
-    # `python -m skilltree.pretrain`) 600 trajectories reproduce 74.6% of the completions, 1,200
-    # 78.7%, 2,400 84.8%, while more steps (18,000: 74.8%) or a wider decoder did not help.
+    # 2,400 play trajectories: the skills' closed-loop reproduction is bound by the amount of
+    # play data more than by steps or decoder width (docs/design.md, "Stage 1: closed-loop
+    # reproduction and the play data size").
     "collect": {"episodes": 2400},
     "pretrain": {"num_skills": 16},
     # MiniKitchen's 13-dim state needs no 5 x 256 critic trunk (the authors' Kitchen size): two
-    # layers cost ~4x less per update (benchmarks/bench_sac_update.py), which buys more updates
-    # in the budget. The soft tree learns slowly at the authors' 3e-4: measured ACS on MKBL after
-    # 60k env steps (codebook frozen, same skills) 1.0 at lr 1e-3, 2.1 at 3e-3, 2.7 at 1e-2. Runs
-    # at 1e-2 and one at 3e-3 collapsed late (ACS ~3.8 -> ~1 in 15k env steps; with the codebook
-    # frozen too), which was first blamed on sharp routing; the leaves learn at 3e-3 and the
-    # inner nodes at 3e-4, which stayed at 3.7-3.9 up to 150k env steps on the skills and seed
-    # of a collapsed 3e-3 run. The collapses were later traced to critic divergence and cured by
-    # the critic's layer norm (`skilltree.rl.critic`); the split rates were kept, not re-tested.
-    # 16 envs and 0.75 updates per high-level transition bring the default Stage 2 under five
-    # minutes on 2 cores (8 envs and 1.0: 309 s idle with 2 threads): 16 envs halve the
-    # per-step overhead of collection and evaluation (cProfile of 40k env steps: 16.3 -> 8.5 s and
-    # 7.5 -> 3.9 s), and the updates (~78% of the loop there) drop by a quarter. Measured on
-    # MKBL, 3 seeds x 100 episodes: see the README.
+    # layers are much cheaper per update (benchmarks/bench_sac_update.py), which buys more
+    # updates in the budget. A soft tree initialised from the prior learns slowly at the
+    # authors' 3e-4, so its leaves learn at 3e-3 and its inner nodes at 3e-4 (docs/design.md,
+    # "Tree learning rates and model selection"). 16 envs and 0.75 updates per high-level
+    # transition keep the default Stage 2 within minutes on 2 cores: more envs per step halve
+    # the overhead of collection and evaluation, and the updates drop by a quarter
+    # (docs/design.md, "Stage 2 preset: 16 envs, 0.75 updates per transition").
     "train": {"delta": 1.5, "total_env_steps": 150_000, "critic_layers": 2, "policy_lr": 3e-3,
               "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
               "checkpoint_every": 25_000, "num_envs": 16, "updates_per_step": 0.75},
@@ -88,34 +82,29 @@ ALIASES = {"minikitchen": "minikitchen-mkbl"}
 
 # -- Franka Kitchen (gymnasium-robotics FrankaKitchen-v1, the `kitchen` extra) -------------------
 KITCHEN_MAX_EPISODE_STEPS = 400
-"""Kitchen episode horizon. The paper's 280 steps cannot fit four subtasks for our scripted
-expert: measured over 50 play trajectories (`benchmarks/bench_kitchen_demo.py --episodes 50`,
-README), a 4-subtask chain takes 320 steps on average and 401 at most (that maximum includes the
-0-7 idle steps after the last subtask), 44% of them joint-space transits bound by the arm's
-damping-limited joint speeds. 400 steps (32 s of simulated time) lets a 4-subtask chain of the
-expert's speed finish with ~80 steps to spare; results are therefore not directly comparable
-with the paper's 280-step numbers."""
+"""Kitchen episode horizon: 400 steps (32 s of simulated time) instead of the paper's 280, which
+a 4-subtask chain at the scripted expert's speed does not fit in, its joint-space transits being
+bound by the arm's damping-limited joint speeds (docs/design.md, "Franka Kitchen: horizon,
+experts and data"). Results are therefore not directly comparable with the paper's 280-step
+numbers."""
 
 _KITCHEN_COMMON: dict[str, Any] = {
     # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
     "pretrain": {"num_skills": 16, "prior_depth": 6,
-                 # The measured Kitchen runs used 6,000 steps; 24,000 did not lower the held-out
-                 # action error there (0.0109 at 11.5k vs 0.0106 at 6k), so Kitchen keeps them.
+                 # 6,000 steps: more did not lower Kitchen's held-out action error
+                 # (docs/design.md, "Franka Kitchen: horizon, experts and data").
                  "steps": 6000},
-    # delta 1.5 is method.md's Kitchen value. Env-step budget: 600k steps, the budget of the
-    # README's measured Kitchen runs (seed 0 learned its first subtask only after 300k, seed 1
-    # not in 600k: sparse reward waits on the prior's exploration). FrankaKitchen-v1 steps at
-    # ~236 steps/s on one idle core of the older dev box (benchmarks/bench_kitchen_rl.py), so
-    # the simulation alone is ~42 min of the budget there. The critic is two 256-wide layers,
-    # not the authors' five: an update then costs ~21 ms instead of ~48 ms (with its layer
-    # norm), which keeps RL at ~1.5x raw simulation (measured 1.52) at one update per 10-step
-    # transition.
+    # delta 1.5 is the paper's Kitchen value. 600k env steps: the sparse reward waits on the
+    # prior's exploration to find the first subtask, and simulation sets the pace of a Kitchen
+    # run (docs/results/kitchen-mkbl-600k.md). The critic is two 256-wide layers, not the
+    # authors' five, so updates stay a small share of the loop next to the simulation
+    # (docs/design.md, "Franka Kitchen: horizon, experts and data", throughput).
     "train": {"delta": 1.5, "total_env_steps": 600_000, "critic_layers": 2,
               "eval_every": 100_000, "checkpoint_every": 50_000},
-    # Kitchen episodes are 400 simulated steps, ~1.7 s each: the paper's 1,000 distillation
-    # roll-outs and 100 evaluation episodes per row (6 rows) would take ~45 min of one core.
-    # 300 roll-outs and 50 episodes per row keep the whole run inside 150 minutes; DAgger gets
-    # 2 rounds of 50 CART roll-outs (~3 min) instead of MiniKitchen's 4 of 200.
+    # Kitchen simulates slowly, so the paper's 1,000 distillation roll-outs and 100 evaluation
+    # episodes per row become 300 roll-outs and 50 episodes per row, to keep a whole run inside
+    # 150 minutes on 2 cores; DAgger gets 2 rounds of 50 CART roll-outs instead of
+    # MiniKitchen's 4 of 200 (docs/design.md, "Franka Kitchen: horizon, experts and data").
     "distill": {"dc_threshold": 2, "episodes": 300, "dagger_rounds": 2, "dagger_episodes": 50},
     "evaluate": {"episodes": 50},
 }

@@ -13,14 +13,12 @@ class PretrainConfig:
     """Stage-1 hyperparameters (model architecture and training loop)."""
 
     steps: int = 12000
-    """Gradient steps (the authors ran ~480k x 128 windows). On MiniKitchen (600 play
-    trajectories, seed 0, 200 fresh demonstrations) closed-loop reproduction was 66.8% after
-    6,000 steps, 74.6% after 12,000 and 74.8% after 18,000, while the held-out action error
-    hardly moved (0.105, 0.104, 0.103): the replay needs precision the mean error does not
-    show. 12,000 x 256 windows take ~3 minutes on one core of the 2-core Xeon dev box."""
+    """Gradient steps (the authors ran ~480k x 128 windows). Closed-loop replay keeps improving
+    after the held-out action error has flattened, since it needs precision the mean error does
+    not show (docs/design.md, "Stage 1: closed-loop reproduction and the play data size")."""
     batch_size: int = 256
-    """Windows per gradient step (authors' code: 128). At MiniKitchen's fixed budget 256 windows
-    x 5 decoder steps reproduced demonstrations better in closed loop than 128 x 10."""
+    """Windows per gradient step (authors' code: 128); more windows with fewer scored steps each
+    (`decoder_steps`) than the authors', at the same compute per step."""
     decoder_steps: int = 5
     """Steps of each window on which the decoder is scored (random, distinct); 0 = all h.
     Fewer steps per window with more windows per batch spends the same compute on more varied
@@ -40,9 +38,9 @@ class PretrainConfig:
     horizon: int = 10
     """h, actions per window / env steps per skill (paper: 10)."""
     encoder: Literal["lstm", "mlp"] = "mlp"
-    """Window encoder: 'mlp' (flat window, default) or 'lstm' (the authors' code). On MiniKitchen
-    at equal steps the MLP reproduced more demonstrations in closed loop (63% vs 55%) at about a
-    quarter of the LSTM's cost per step; see the report."""
+    """Window encoder: 'mlp' (flat window, default) or 'lstm' (the authors' code). The MLP
+    reproduces more demonstrations in closed loop at equal steps and costs less per step
+    (docs/design.md, "Where we depart from the authors' code")."""
     encoder_hidden: int = 128
     """Encoder width."""
     decoder_hidden: int = 128
@@ -61,10 +59,10 @@ class PretrainConfig:
     encoder's code index of every training window (0 = off). The objective is the joint one's
     prior term (cross entropy, no gradient into the encoder), but with fixed labels and a
     higher learning rate: during joint training the labels move and a soft tree at the model's
-    1e-3 learns slowly. Measured on MiniKitchen (3000-step skill model): held-out prior accuracy
-    0.26 after joint training, 0.42 after the refit; a 3x256 MLP reaches 0.56."""
+    1e-3 learns slowly (docs/design.md, "Prior refit")."""
     prior_refit_lr: float = 3e-2
-    """Adam learning rate of the prior refit (measured 1e-3: 0.34, 1e-2: 0.40, 3e-2: 0.42)."""
+    """Adam learning rate of the prior refit; higher than the joint training's, because its
+    labels are fixed."""
     beta: float = 0.25
     """Commitment-loss weight (paper: 0.25)."""
     dead_after: int = 100
@@ -86,4 +84,4 @@ class PretrainConfig:
     num_threads: int = field(default=1, metadata=EXECUTION)
     """torch intra-op threads during training (restored afterwards). 1 by default: at these
     layer sizes a second thread gains little, and when the other core is busy (data loading, a
-    sweep's other cell) two threads thrash: measured 2 vs 20 steps/s on the loaded dev machine."""
+    sweep's other cell) two threads thrash (docs/design.md, "Threads")."""

@@ -1,9 +1,10 @@
 """The configuration of a whole run: one dataclass per stage, composed into `Config`.
 
 Every field has a docstring (shown by `--help`). A run's configuration is built in three layers,
-each overriding the one before: the environment preset and named budget (`skilltree.presets`), an
-optional JSON/YAML file (`--config file.yaml`, nested like `Config`), then command-line flags
-(`--train.delta 2.0`). The result is written to `runs/<name>/config.json`.
+each overriding the one before: the environment preset and named budget
+(`skilltree.config.presets`), an optional JSON/YAML file (`--config file.yaml`, nested like
+`Config`), then command-line flags (`--train.delta 2.0`). The result is written to
+`runs/<name>/config.json`.
 """
 
 from __future__ import annotations

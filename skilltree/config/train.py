@@ -22,9 +22,9 @@ class TrainConfig:
     policy_lr: float = 3e-4
     """Adam learning rate of the policy (for a tree: its leaf distributions)."""
     router_lr: float | None = None
-    """Adam learning rate of a tree policy's inner nodes (routing); None = `policy_lr`. Routing
-    that moves fast grows sharp and then flips whole regions of the state space to another
-    subtree at once; a slower router lets the leaves adapt quickly while routing stays smooth."""
+    """Adam learning rate of a tree policy's inner nodes (routing); None = `policy_lr`. A slower
+    router lets the leaves adapt quickly while the partition of the state space changes slowly
+    (docs/design.md, "Tree learning rates and model selection")."""
     critic_lr: float = 3e-4
     """Adam learning rate of the twin critics."""
     alpha_lr: float = 3e-4
@@ -53,7 +53,8 @@ class TrainConfig:
     """Width of the critic's code network psi (one hidden layer)."""
     critic_layer_norm: bool = True
     """Layer norm before every hidden ReLU of phi and psi (see `skilltree.rl.critic`): without
-    it long runs' critics diverged and took the policy with them."""
+    it the critic of a long run can diverge and take the policy with it (docs/design.md,
+    "Critic stability: clipped states and layer norm")."""
     finetune_codebook: bool = True
     """Fine-tune the codebook through the policy loss (the decoder stays frozen)."""
     codebook_lr: float = 1e-4
@@ -63,9 +64,9 @@ class TrainConfig:
     around its pretrained value whose radius is this fraction of the distance to its nearest
     other pretrained code. Unconstrained, the policy loss drags codes toward wherever the
     critic's code network extrapolates highest, far from anything the frozen decoder was
-    trained on, and the critic diverges (measured: Q ~ 1e8 within 60k env steps). Below 0.5 no
-    code can cross into another code's cell, so skill k keeps meaning skill k. 0 freezes the
-    codebook; inf removes the constraint."""
+    trained on, and the critic diverges (docs/design.md, "Codebook fine-tuning in a trust
+    region"). Below 0.5 no code can cross into another code's cell, so skill k keeps meaning
+    skill k. 0 freezes the codebook; inf removes the constraint."""
     eval_every: int = 50_000
     """Evaluate every this many env steps (and at the end)."""
     eval_episodes: int = 16
@@ -74,8 +75,9 @@ class TrainConfig:
     """Write as THE trained policy the one with the best mean of soft and hard ACS at the
     periodic evaluations (ties: the later), and the final one as `policy_tree_last.json`.
     Validation-based model selection, as SB3's EvalCallback: those evaluations use their own
-    start states (seed + 7919 on a separately seeded env), never the final Table-1 ones. Long
-    runs of the tree policy were seen to collapse late (ACS 3.7 -> 1.2 in 15k env steps)."""
+    start states (seed + 7919 on a separately seeded env), never the final Table-1 ones. A
+    policy can still fall late in a run, and selection keeps the best one seen (docs/design.md,
+    "Critic stability: clipped states and layer norm")."""
     checkpoint_every: int = 50_000
     """Write the resumable checkpoint every this many env steps (and at the end)."""
     log_every: int = 2_000
@@ -83,7 +85,7 @@ class TrainConfig:
     seed: int = 0
     """Seed of network initialisation, rollouts, replay sampling and evaluation."""
     num_threads: int = field(default=2, metadata=EXECUTION)
-    """torch intra-op threads during training (restored afterwards). 2 uses both cores of a
-    2-core machine (one update: 21.1 -> 14.9 ms, MiniKitchen preset, idle dev box); use 1 when
-    another job shares the cores, where 2 threads thrash (see PretrainConfig). The sweep sets 1
-    per cell. Results do not depend on it (bitwise the same after 200 updates, 1 vs 2)."""
+    """torch intra-op threads during training (restored afterwards). 2 uses both cores of an
+    idle 2-core machine; use 1 when another job shares the cores, where 2 threads thrash
+    (docs/design.md, "Threads"). The sweep sets 1 per cell. Results do not depend on it (the
+    SAC update is bitwise the same with 1 and 2 threads)."""

@@ -1,7 +1,7 @@
 """Scripted MiniKitchen experts and the task-agnostic "play" data they generate.
 
-Why: no dataset can be downloaded here, so the skills are learned from locally generated play
-trajectories that, like Kitchen's human "mixed" data, each do 2 to 4 subtasks in varied orders,
+Why: the skills are learned from locally generated play trajectories (so a run needs no
+download) that, like Kitchen's human "mixed" data, each do 2 to 4 subtasks in varied orders,
 speeds and styles, and never the evaluation sequence (MKBL or MLSH) itself.
 
 An expert reads only observations: what is held is recovered with `holding_from_observation`, so

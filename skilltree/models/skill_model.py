@@ -1,8 +1,8 @@
 """The discrete skill model of Stage 1: window encoder, VQ codebook, closed-loop decoder, prior.
 
 - Encoder q(s_{t:t+h}, a_{t:t+h}) -> z_e in R^D over the h steps cat(s_t, a_t) of a window:
-  a flat MLP by default, or the authors' LSTM (the MLP measured better per step and per second
-  in the closed-loop check).
+  a flat MLP by default, or the authors' LSTM (the MLP does better in the closed-loop check,
+  per step and per second; docs/design.md, "Where we depart from the authors' code").
 - Codebook of K codes in R^D, nearest-code quantisation, straight-through gradient.
 - Decoder = low-level policy pi_l(a_t | s_t, z): an MLP applied at EVERY step to cat(s_t, z)
   (closed loop), with a tanh output, in training and in execution alike (the authors' code
@@ -55,8 +55,8 @@ class SkillModelConfig:
     horizon: int = 10
     """h, actions per skill window and env steps per skill in execution (paper: 10)."""
     encoder: Literal["lstm", "mlp"] = "mlp"
-    """Window encoder: a flat 'mlp' over the h steps (default: measured better and ~4x cheaper
-    on MiniKitchen) or 'lstm' (authors' code: Linear, one LSTM layer, then 2 Linear)."""
+    """Window encoder: a flat 'mlp' over the h steps (default: better in the closed-loop check
+    and cheaper per step) or 'lstm' (authors' code: Linear, one LSTM layer, then 2 Linear)."""
     encoder_hidden: int = 128
     """Width of the encoder (LSTM hidden size / MLP width)."""
     decoder_hidden: int = 128
@@ -77,10 +77,9 @@ class SkillModelConfig:
     """Normalised states are clipped to [-obs_clip, obs_clip] (None: no clip), as Gymnasium's
     NormalizeObservation / SB3's VecNormalize do. Every stage reads states through this model's
     normalisation, so the decoder, prior, policy, critic and distillation all see the same
-    clipped values. Why: RL visits states the play data never shows; on Franka Kitchen a tipped
-    kettle's quaternion is ~1,200 dataset stds away, and the critic extrapolating there
-    diverged (TD loss 2e-3 -> 5.5e7 in 126k env steps). The MiniKitchen play data stays within
-    4.8 stds, so there the clip is the identity on the data."""
+    clipped values. Why: RL visits states the play data never shows (a tipped kettle on Franka
+    Kitchen), and a critic extrapolating that far from the data diverges (docs/design.md,
+    "Critic stability: clipped states and layer norm"). Play data within the clip is unchanged."""
     feature_names: tuple[str, ...] | None = None
     """Names of the observation features (used by the prior's explanations)."""
 
