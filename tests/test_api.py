@@ -27,7 +27,7 @@ def run(tiny_run):
 def test_act_equals_the_evaluated_policies_choices_on_the_states_they_visited(run) -> None:
     """Record every (states, skills) call of the evaluation's own selectors; `act` must agree."""
     cfg, model = run.config, run.skill_model
-    seed = cfg.seed + cfg.evaluate.seed_offset
+    seed = cfg.evaluate.start_seed(cfg.seed)
     rows = run_policies(cfg, model, run.tree, run._policy[1], run.distilled, seed)
     by_name = {name: (select, cb) for name, select, cb, _ in rows}
     for key, name in DETERMINISTIC.items():

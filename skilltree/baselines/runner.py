@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from skilltree import protocol
 from skilltree.baselines.bc_sac import bc_sac_train_config, fit_bc, identity_decode
 from skilltree.baselines.cart import CartPolicy, fit_cart, record_teacher
 from skilltree.baselines.spirl import (
@@ -229,7 +230,7 @@ def _evaluation_rows(run: _Run, policies: list[EvalPolicy]) -> list[PolicyResult
     """The final table's rows, as `skilltree evaluate` computes them: same env, start states,
     episodes."""
     cfg, ecfg = run.cfg, run.cfg.evaluate
-    seed = cfg.seed + ecfg.seed_offset
+    seed = ecfg.start_seed(cfg.seed)
     env = run.env(ecfg.num_envs, seed)
     rows: list[PolicyResult] = []
     for name, make_selector, decode, horizon, leaves in policies:
@@ -311,7 +312,7 @@ def _run_spirl(run: _Run) -> dict[str, Any]:
 
 def _spirl_policies(run: _Run, model: SpirlSkillModel) -> list[EvalPolicy]:
     policy, scale, _ = load_policy(_spirl_paths(run.run_dir)[1])
-    seed = run.cfg.seed + run.cfg.evaluate.seed_offset
+    seed = run.cfg.evaluate.start_seed(run.cfg.seed)
     h = model.config.horizon
     return [
         ("SPiRL", _gaussian_selector(policy, model.normalize_obs, scale, "sample", seed),
@@ -379,7 +380,7 @@ def _vq_spirl_policies(run: _Run, model: Any) -> list[EvalPolicy]:
     prior_path, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
     prior, policy = MLPSkillPrior.load(prior_path), MLPSkillPrior.load(policy_path)
     codebook = load_tensors(codebook_path)["codebook"]
-    seed = run.cfg.seed + run.cfg.evaluate.seed_offset
+    seed = run.cfg.evaluate.start_seed(run.cfg.seed)
     h = model.config.horizon
 
     def discrete(net: MLPSkillPrior, routing: str, cb: torch.Tensor):
@@ -435,7 +436,7 @@ def _bc_sac_policies(run: _Run) -> list[EvalPolicy]:
     bc_path, policy_path = _bc_sac_paths(run.run_dir)
     bc_policy, _, bc_normalizer = load_policy(bc_path)
     policy, _, normalizer = load_policy(policy_path)
-    seed = run.cfg.seed + run.cfg.evaluate.seed_offset
+    seed = run.cfg.evaluate.start_seed(run.cfg.seed)
     return [
         ("BC (before SAC)",
          _gaussian_selector(bc_policy, bc_normalizer, 1.0, "deterministic", seed),
@@ -461,7 +462,7 @@ def _run_cart(run: _Run) -> dict[str, Any]:
     ccfg, cfg = run.bcfg.cart, run.cfg
     if not run.done("cart"):
         started = time.perf_counter()
-        seed = cfg.seed + 20_000
+        seed = cfg.seed + protocol.DISTILL_OFFSET
         rng = np.random.default_rng(seed + 1)
         data = record_teacher(
             run.env(cfg.evaluate.num_envs, seed),
@@ -478,8 +479,9 @@ def _run_cart(run: _Run) -> dict[str, Any]:
         # The curve point: Stage 2's in-training evaluation protocol, at the env steps behind it.
         tcfg = run.train_config(cfg.train)
         learner = _CartLearner(cart)
-        result = evaluate_modes(learner, run.env(tcfg.num_envs, tcfg.seed + 1_000_003),
-                                tcfg.eval_episodes, tcfg.seed + 7_919)
+        eval_env = run.env(tcfg.num_envs, tcfg.seed + protocol.VALIDATION_ENV_OFFSET)
+        result = evaluate_modes(learner, eval_env,
+                                tcfg.eval_episodes, tcfg.seed + protocol.VALIDATION_OFFSET)
         with MetricsLogger(run.run_dir, "train") as logger:
             logger.truncate_after(-1)
             log_eval(logger, teacher_steps + len(data.states), result)

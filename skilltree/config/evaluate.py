@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
+
+from skilltree.protocol import evaluation_offset
 
 
 @dataclass
@@ -13,5 +16,14 @@ class EvaluateConfig:
     """Episodes per policy (the paper's Table 1 averages over episodes and seeds)."""
     num_envs: int = 20
     """Episodes run side by side in the batched environment."""
-    seed_offset: int = 10_000
-    """Evaluation start states use seed + this offset, so they differ from training episodes."""
+    split: Literal["development", "test"] = "development"
+    """Which start states the final table uses: development ones (every run), or the reserved
+    test ones, only for the table seeds 100-104 (docs/protocol.md), so that no choice made
+    during development has seen them."""
+    seed_offset: int | None = None
+    """Start states use seed + this offset; None = the split's own offset."""
+
+    def start_seed(self, seed: int) -> int:
+        """The generator seed of the final table's start states for run seed `seed`."""
+        offset = evaluation_offset(self.split) if self.seed_offset is None else self.seed_offset
+        return seed + offset

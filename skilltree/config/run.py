@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from skilltree import protocol
 from skilltree.config.baselines import BaselineConfig
 from skilltree.config.collect import CollectConfig
 from skilltree.config.distill import DistillConfig
@@ -366,6 +367,18 @@ def config_problems(cfg: Config) -> list[str]:
     if t.skill_horizon != p.horizon:
         problems.append(f"train.skill_horizon ({t.skill_horizon}) must equal pretrain.horizon "
                         f"({p.horizon}), the skill model's horizon")
+    split, reserved = cfg.evaluate.split, cfg.seed in protocol.TABLE_SEEDS
+    if split == "test" and not reserved:
+        problems.append(f"evaluate.split=test is reserved for the table seeds "
+                        f"{protocol.TABLE_SEEDS.start}-{protocol.TABLE_SEEDS.stop - 1}, "
+                        f"got seed {cfg.seed} (docs/protocol.md)")
+    if reserved and split != "test":
+        problems.append(f"seed {cfg.seed} is reserved for final tables, evaluated with "
+                        "evaluate.split=test; develop on seeds 0-99 (docs/protocol.md)")
+    if cfg.distill.dagger_rounds > protocol.MAX_DAGGER_ROUNDS:
+        problems.append(f"distill.dagger_rounds must be <= {protocol.MAX_DAGGER_ROUNDS} (their "
+                        f"roll-outs would reach the explanation's start states), "
+                        f"got {cfg.distill.dagger_rounds}")
     n_tasks = len(cfg.preset.tasks)
     dc = cfg.distill.dc_threshold
     if dc is not None and not 0 <= dc <= n_tasks:

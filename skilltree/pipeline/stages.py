@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from rich.console import Console
 
+from skilltree import protocol
 from skilltree.collect import collect
 from skilltree.config import Config
 from skilltree.data.windows import split_by_trajectory
@@ -152,7 +153,8 @@ def run_distill(cfg: Config) -> dict[str, Any]:
     model = skill_model(run_dir)
     tree, codebook = policy(run_dir)
     dcfg = replace(cfg.distill, seed=cfg.seed)
-    data = rollout_high_level(cfg, model, tree, codebook, dcfg.episodes, cfg.seed + 20_000)
+    data = rollout_high_level(cfg, model, tree, codebook, dcfg.episodes,
+                              cfg.seed + protocol.DISTILL_OFFSET)
     save_tensors(run_dir.checkpoints / "distill_rollouts.safetensors", {
         "states": data.states, "labels": data.labels, "trajectory_ids": data.trajectory_ids,
         "completed": data.completed, "policy_probs": data.policy_probs,
@@ -165,7 +167,7 @@ def run_distill(cfg: Config) -> dict[str, Any]:
 
     def tree_rollout(distilled: Any, r: int) -> Any:
         return rollout_high_level(cfg, model, tree, codebook, dcfg.dagger_episodes,
-                                  cfg.seed + 30_000 + 1_000 * r, actor=distilled.predict)
+                                  protocol.dagger_seed(cfg.seed, r), actor=distilled.predict)
 
     # One cleaning threshold for DC+D and DC+D+DAgger. Too few roll-outs passing the paper's
     # (an undertrained policy): lower it until enough do, and say so on the console and in the
@@ -255,7 +257,7 @@ def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
     tree, codebook = policy(run_dir)
     distilled = distilled_trees(cfg, run_dir)
     ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
-    seed = cfg.seed + ecfg.seed_offset
+    seed = ecfg.start_seed(cfg.seed)
     env = make_env(cfg.preset, ecfg.num_envs, seed)
     return [evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
                             leaves)
@@ -272,12 +274,13 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     tree, codebook = policy(run_dir)
     distilled = distilled_trees(cfg, run_dir)
     xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
-    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, cfg.seed + 30_000, play=True)
+    matrix_seed = cfg.seed + protocol.EXPLAIN_MATRIX_OFFSET
+    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, matrix_seed, play=True)
     subtasks = list(play_env.subtasks)
     k = len(codebook)
 
     matrix = skill_subtask_matrix(play_env, model.decode, codebook, xcfg.episodes_per_skill, h,
-                                  cfg.seed + 30_000)
+                                  matrix_seed)
     data = load_play_data(cfg.preset, cfg.dataset_ref())
     counts = demonstrator_label_counts(model, data.episodes, len(subtasks), xcfg.label_windows)
     descriptions = describe_skills(matrix, subtasks, counts)
@@ -291,8 +294,9 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     # The timeline and decision paths explain the last (most refined) tree that was fitted.
     explained = variants(cfg)[-1][0]
     explained_tree = distilled[explained]
-    episode = record_episode(make_env(cfg.preset, 1, cfg.seed + 40_000), model.decode, codebook,
-                             explained_tree.predict, h, cfg.seed + 40_000)
+    episode_seed = cfg.seed + protocol.EXPLAIN_EPISODE_OFFSET
+    episode = record_episode(make_env(cfg.preset, 1, episode_seed), model.decode, codebook,
+                             explained_tree.predict, h, episode_seed)
     plot_skill_timeline(episode.skills, episode.completions, k, fig / "skill_timeline",
                         descriptions)
 

@@ -7,7 +7,7 @@ policy and VQ-SPiRL's MLP policy (`skilltree.rl.sac.SkillSACLearner`), SPiRL and
 ``warmup_transitions`` collected in the learner's warm-up mode before any update, then
 ``updates_per_step`` updates per high-level transition (fractions accumulate); evaluation at
 step 0, every ``eval_every`` env steps and at the end, on envs and start states seeded apart
-from training (``seed + 1_000_003`` and ``seed + 7_919``), in each of the learner's evaluation
+from training (`skilltree.protocol`'s validation offsets), in each of the learner's evaluation
 modes; ``keep_best`` model selection on those evaluations; checkpoints of everything a resumed
 run needs (learner, collector with its envs, the `LoopState`, the best policy, RNGs) through
 `skilltree.checkpoint`, so that a run killed after a checkpoint and resumed ends bitwise as an
@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from skilltree import protocol
 from skilltree.checkpoint import Checkpoint, CheckpointStore
 from skilltree.config.train import TrainConfig
 from skilltree.errors import ArtifactError
@@ -157,8 +158,8 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
     a fresh run removes the old ones.
     """
     env = env_factory(config.num_envs, config.seed)
-    eval_env = env_factory(config.num_envs, config.seed + 1_000_003)
-    eval_seed = config.seed + 7_919
+    eval_env = env_factory(config.num_envs, config.seed + protocol.VALIDATION_ENV_OFFSET)
+    eval_seed = config.seed + protocol.VALIDATION_OFFSET
     collector = HierarchicalCollector(env, learner.decode, learner.horizon, seed=config.seed + 1)
     rng = np.random.default_rng(config.seed + 3)
     store = CheckpointStore(run_dir.checkpoints / stage)
