@@ -22,6 +22,7 @@ from skilltree.config.collect import CollectConfig
 from skilltree.data.minari_layout import dataset_root
 from skilltree.data.minari_read import load_dataset
 from skilltree.data.minari_write import write_dataset
+from skilltree.envs.demonstrator import generate_play_episodes
 from skilltree.errors import SkillTreeError
 from skilltree.progress import progress_bar
 
@@ -55,8 +56,6 @@ def collect(
 def _collect_minikitchen(
     config: CollectConfig, dataset_id: str, root: Path, progress: bool
 ) -> dict[str, Any]:
-    from skilltree.envs.demonstrator import generate_play_episodes
-
     kwargs: dict[str, Any] = {}
     if config.noise is not None:
         kwargs["noise"] = config.noise

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from skilltree.data.episode import Episode
+from skilltree.errors import SkillTreeError
 from skilltree.rl.rollout import Selector, fixed_selector, run_episodes
 
 
@@ -128,10 +130,6 @@ def record_episode(
 
 def load_states_file(path: Path, obs_dim: int) -> np.ndarray:
     """States (N, obs_dim) from .npy (no pickle), .csv (header optional) or .json (lists)."""
-    import json
-
-    from skilltree.errors import SkillTreeError
-
     path = Path(path)
     if not path.exists():
         raise SkillTreeError(f"{path}: states file not found")
