@@ -82,6 +82,7 @@ class CubeTaskEnv(ManipSpaceTaskEnv):
     SUBTASKS = SUBTASKS
     OBJECT_FEATURES = OBJECT_FEATURES
     DEFAULT_MAX_STEPS = OFFICE_HORIZON
+    START_KEYS = START_KEYS
     FAMILY = "Cube"
 
     def _make_sim(self) -> CubeEnv:
@@ -89,16 +90,14 @@ class CubeTaskEnv(ManipSpaceTaskEnv):
                               mode="data_collection", visualize_info=False)
 
     def _validate_start(self, start: Mapping[str, Any] | None) -> dict[str, Any] | None:
+        start = super()._validate_start(start)
         if start is None:
             return None
-        unknown = sorted(set(start) - set(START_KEYS))
-        if unknown:
-            raise SkillTreeError(f"Cube start: unknown keys {unknown}; known: {START_KEYS}")
         if "cube_positions" in start and np.shape(start["cube_positions"]) != (3, 3):
             raise SkillTreeError("Cube start: cube_positions must be 3 rows of x, y, z")
         if "cube_yaws" in start and np.shape(start["cube_yaws"]) != (3,):
             raise SkillTreeError("Cube start: cube_yaws must be 3 angles")
-        return dict(start)
+        return start
 
     # -- state access ----------------------------------------------------------------------
     def _adr(self, i: int) -> int:

@@ -39,6 +39,7 @@ from gymnasium import spaces
 from ogbench.manipspace import lie
 
 from skilltree.envs.tasks import OrderedTaskTracker
+from skilltree.errors import SkillTreeError
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +89,8 @@ class ManipSpaceTaskEnv(gymnasium.Env):
     OBJECT_FEATURES: tuple[str, ...] = ()
     DEFAULT_MAX_STEPS = 360
     FAMILY = ""
+    START_KEYS: tuple[str, ...] = ()
+    """The object states a family's `start` may set."""
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
@@ -135,7 +138,14 @@ class ManipSpaceTaskEnv(gymnasium.Env):
         raise NotImplementedError
 
     def _validate_start(self, start: Mapping[str, Any] | None) -> dict[str, Any] | None:
-        return None if start is None else dict(start)
+        """`start` as a dict, refusing keys outside the family's `START_KEYS`."""
+        if start is None:
+            return None
+        unknown = sorted(set(start) - set(self.START_KEYS))
+        if unknown:
+            raise SkillTreeError(f"{self.FAMILY} start: unknown keys {unknown}; "
+                                 f"known: {self.START_KEYS}")
+        return dict(start)
 
     def _object_features(self) -> np.ndarray:
         raise NotImplementedError

@@ -33,7 +33,6 @@ from ogbench.manipspace import lie
 from ogbench.manipspace.envs.scene_env import SceneEnv
 
 from skilltree.envs.manipspace import BatchedTaskEnv, ManipSpaceTaskEnv, quat_yaw
-from skilltree.errors import SkillTreeError
 from skilltree.subtasks import CALVIN, CALVIN_START, SCENE_SUBTASKS  # noqa: F401 (re-exported)
 
 SUBTASKS: tuple[str, ...] = SCENE_SUBTASKS
@@ -90,19 +89,12 @@ class SceneTaskEnv(ManipSpaceTaskEnv):
     SUBTASKS = SUBTASKS
     OBJECT_FEATURES = OBJECT_FEATURES
     DEFAULT_MAX_STEPS = CALVIN_HORIZON
+    START_KEYS = START_KEYS
     FAMILY = "Scene"
 
     def _make_sim(self) -> SceneEnv:
         return SceneEnv(env_type="scene", ob_type="states", terminate_at_goal=False,
                         mode="data_collection", visualize_info=False)
-
-    def _validate_start(self, start: Mapping[str, Any] | None) -> dict[str, Any] | None:
-        if start is None:
-            return None
-        unknown = sorted(set(start) - set(START_KEYS))
-        if unknown:
-            raise SkillTreeError(f"Scene start: unknown keys {unknown}; known: {START_KEYS}")
-        return dict(start)
 
     # -- state access ----------------------------------------------------------------------
     @property
