@@ -31,7 +31,7 @@ from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.pipeline import run_all, run_stage  # noqa: E402
 from skilltree.report.command import ReportConfig, run_report  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
-from skilltree.sweep import SweepConfig, run_sweep  # noqa: E402
+from skilltree.sweep import SweepConfig, run_search, run_sweep  # noqa: E402
 
 console = Console(stderr=True)
 
@@ -208,10 +208,20 @@ def _dispatch(command: str, cfg: Config) -> None:
         run_stage(cfg, command)
 
 
+def _search_complete(result: dict) -> bool:
+    """Every trial of every method finished (a failed cell leaves its trial's mean n/a)."""
+    return all(row["mean"] is not None for per_method in result["tasks"].values()
+               for rows in per_method.values() for row in rows)
+
+
 def _sweep(args: Sequence[str]) -> int:
     try:
         sweep = tyro.cli(SweepConfig, args=list(args), prog="skilltree sweep",
                          description=COMMANDS["sweep"])
+        if sweep.grid:
+            result = run_search(sweep)
+            console.print(f"search {sweep.name}: {sweep.root / 'search.md'}", markup=False)
+            return 0 if _search_complete(result) else 1
         report = run_sweep(sweep)
     except SkillTreeError as exc:
         console.print(f"error: {exc}", markup=False, soft_wrap=True)

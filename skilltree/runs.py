@@ -189,9 +189,10 @@ class RunDir:
         sums = {}
         for a in artifacts:
             path = Path(a)
-            sums[path.relative_to(self.path).as_posix() if path.is_absolute()
-                 else path.as_posix()] = _file_sum(path if path.is_absolute()
-                                                   else self.path / path)
+            # `self.file(...)` paths (relative to the cwd when the run directory is) or ones
+            # relative to the run directory
+            inside = path.relative_to(self.path) if path.is_relative_to(self.path) else path
+            sums[inside.as_posix()] = _file_sum(self.path / inside)
         write_json(
             self.done_marker(stage),
             {"stage": stage, "fingerprint": config_fingerprint, "time": time.time(),

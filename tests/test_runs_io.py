@@ -2,6 +2,7 @@
 
 import os
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -80,3 +81,18 @@ def test_metrics_logger_truncates_rows_after_resume_point(tmp_path):
     steps, values = metric_series(rd.file("metrics.csv"), "train", "loss")
     assert steps == [0, 1, 2, 3] and values == [0.0, 1.0, 2.0, 30.0]
     assert [r["stage"] for r in read_metrics(rd.file("metrics.csv"))].count("pretrain") == 1
+
+
+def test_artifacts_of_a_run_directory_given_relative_to_the_cwd(tmp_path, monkeypatch) -> None:
+    """`skilltree run` with the default runs_root: the run directory is a relative path, and so
+    is every `run_dir.file(...)` artifact; the marker still finds and checks them."""
+    monkeypatch.chdir(tmp_path)
+    run_dir = RunDir(Path("runs") / "r").create()
+    write_json(run_dir.file("dataset.json"), {"id": 1})
+    run_dir.mark_done("collect", "fp", artifacts=[run_dir.file("dataset.json"), "dataset.json"])
+    assert run_dir.is_done("collect", "fp") and run_dir.damaged("collect") == []
+    marker = read_json(run_dir.done_marker("collect"))
+    assert list(marker["artifacts"]) == ["dataset.json"]
+    run_dir.file("dataset.json").write_text("{}")
+    assert run_dir.damaged("collect") == [f"{run_dir.file('dataset.json')} (2 bytes, 14 when "
+                                          "written)"]

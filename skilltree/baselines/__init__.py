@@ -9,10 +9,12 @@ from skilltree.baselines.runner import (
     BASELINES,
     BaselineConfig,
     baseline_config,
+    baseline_fingerprint,
     baseline_run_name,
     evaluate_baseline_run,
     run_baseline,
 )
 
-__all__ = ["BASELINES", "BaselineConfig", "baseline_config", "baseline_run_name",
+__all__ = ["BASELINES", "BaselineConfig", "baseline_config", "baseline_fingerprint",
+           "baseline_run_name",
            "evaluate_baseline_run", "run_baseline"]

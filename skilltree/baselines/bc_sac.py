@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -27,6 +26,7 @@ from skilltree.baselines.spirl import (
     squashed_gaussian_log_prob,
 )
 from skilltree.config.baselines import BCSACConfig
+from skilltree.config.train import method_train_config
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import DatasetError
@@ -94,8 +94,9 @@ def fit_bc(episodes: Sequence[Episode], config: BCSACConfig, val_fraction: float
 
 def bc_sac_train_config(train: TrainConfig, config: BCSACConfig, act_dim: int,
                         seed: int) -> TrainConfig:
-    """Stage 2's SAC settings made flat: one env step per transition, gamma per env step, and
-    `delta` = -target_entropy (the regulariser is log pi, so E[log pi] -> delta)."""
+    """The flat SAC's settings: BC+SAC's own `sac` section on the run's shared budget, one env
+    step per transition, and `delta` = -target_entropy (the regulariser is log pi, so
+    E[log pi] -> delta)."""
     target_entropy = -float(act_dim) if config.target_entropy is None else config.target_entropy
-    return replace(train, gamma=config.gamma, skill_horizon=1, delta=-target_entropy,
-                   updates_per_step=config.updates_per_step, seed=seed)
+    return method_train_config(train, config.sac, skill_horizon=1, delta=-target_entropy,
+                               seed=seed)

@@ -58,6 +58,7 @@ from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, fit_mlp_p
 from skilltree.config import Config, config_from_dict
 from skilltree.config.baselines import BASELINES, TITLES, BaselineConfig
 from skilltree.config.run import validate_config
+from skilltree.config.train import method_train_config, shared_train_fingerprint
 from skilltree.envs.factory import load_play_data, make_env
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
@@ -108,7 +109,8 @@ class _Run:
             "section": _section(self.bcfg, self.name, stage),
         }
         if stage in ("train", "evaluate"):
-            parts["train"] = fingerprint_fields(cfg.train)
+            # only the budget and protocol: a baseline's learning settings are its own section's
+            parts["train"] = shared_train_fingerprint(cfg.train)
         if stage == "evaluate":
             parts["evaluate"] = fingerprint_fields(cfg.evaluate)
         if self.name == "cart":
@@ -131,7 +133,8 @@ class _Run:
 
 
 _STAGE_FIELDS: dict[tuple[str, str], tuple[str, ...]] = {
-    ("spirl", "spirl_pretrain"): ("kl_weight", "prior_hidden", "prior_layers"),
+    ("spirl", "spirl_pretrain"): ("kl_weight", "prior_hidden", "prior_layers",
+                                  "prior_refit_steps", "prior_refit_lr"),
     ("vq-spirl", "prior"): ("prior_hidden", "prior_layers", "prior_steps", "prior_batch_size",
                             "prior_lr"),
     ("bc-sac", "bc"): ("hidden", "layers", "steps", "batch_size", "lr", "action_clip"),
@@ -152,6 +155,12 @@ def _section(bcfg: BaselineConfig, name: str, stage: str) -> dict[str, Any]:
 def _make_run(cfg: Config, bcfg: BaselineConfig, name: str) -> _Run:
     bl_cfg = replace(cfg, run_name=baseline_run_name(cfg, name))
     return _Run(bl_cfg, cfg, bcfg, name, RunDir(bl_cfg.run_dir_path))
+
+
+def baseline_fingerprint(cfg: Config, name: str, stage: str = "train") -> str:
+    """The fingerprint under which baseline `name` of `cfg` marks `stage` done: what decides
+    whether a finished stage is reused."""
+    return _make_run(cfg, baseline_config(cfg), name).fingerprint(stage)
 
 
 def run_baseline(cfg: Config, name: str, baselines: BaselineConfig | None = None
@@ -360,7 +369,7 @@ def _run_vq_spirl(run: _Run) -> dict[str, Any]:
     prior = MLPSkillPrior.load(prior_path)
     if not run.done("train"):
         started = time.perf_counter()
-        tcfg = replace(run.cfg.train, delta=vcfg.delta, seed=run.cfg.seed)
+        tcfg = method_train_config(run.cfg.train, vcfg.sac, delta=vcfg.delta, seed=run.cfg.seed)
         seed_everything(tcfg.seed)
         agent = SkillSAC(model, tcfg, prior=prior)
         replay = ReplayBuffer(tcfg.replay_capacity, model.config.obs_dim, seed=tcfg.seed + 2)

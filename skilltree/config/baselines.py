@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from skilltree.config.sac import SACSettings
 from skilltree.fingerprint import EXECUTION
 
 BASELINES: tuple[str, ...] = ("spirl", "vq-spirl", "bc-sac", "cart")
@@ -22,10 +23,18 @@ class SpirlConfig:
     """Width of the Gaussian prior MLP p(z|s); the SAC policy copies this architecture."""
     prior_layers: int = 5
     """Hidden layers of the prior MLP (and of the prior-initialised policy)."""
+    prior_refit_steps: int = 3000
+    """Extra steps, after the joint training, that fit the prior alone to the FINAL encoder's
+    posteriors of every training window (0 = off, the authors' recipe): the same refit
+    SkillTree's prior gets, because during joint training the prior chases moving posteriors."""
+    prior_refit_lr: float = 1e-3
+    """Adam learning rate of the prior refit."""
     delta: float = 5.0
     """Target divergence KL(pi || prior) that alpha is tuned toward (authors' value 5)."""
     action_range: float = 2.0
     """The policy's z = action_range * tanh(u) (authors' value 2)."""
+    sac: SACSettings = field(default_factory=SACSettings)
+    """SPiRL's SAC settings (authors' values: Adam 3e-4, alpha_0 1, 5 x 256 critics)."""
 
 
 @dataclass
@@ -44,6 +53,8 @@ class VQSpirlConfig:
     """Windows per prior gradient step."""
     prior_lr: float = 1e-3
     """Adam learning rate of the prior fit."""
+    sac: SACSettings = field(default_factory=SACSettings)
+    """VQ-SPiRL's SAC settings (the SkillTree authors' values: Adam 3e-4, alpha_0 1)."""
 
 
 @dataclass
@@ -62,12 +73,11 @@ class BCSACConfig:
     """Adam learning rate of behaviour cloning."""
     action_clip: float = 0.999
     """Dataset actions are clipped to +-this before atanh (a saturated +-1 has no finite u)."""
-    gamma: float = 0.99
-    """Discount per ENV step of the flat SAC (Stage 2's gamma is per 10-step skill)."""
-    updates_per_step: float = 1.0
-    """Gradient updates per env step of the flat SAC (standard SAC: 1)."""
     target_entropy: float | None = None
     """Entropy target of the flat SAC's alpha; None = -act_dim (the usual SAC choice)."""
+    sac: SACSettings = field(default_factory=SACSettings)
+    """The flat SAC's settings, per ENV step (gamma 0.99 and one update per env step, as
+    standard SAC)."""
 
 
 @dataclass

@@ -17,6 +17,13 @@ from skilltree.errors import SkillTreeError
 from skilltree.subtasks import CALVIN, FAMILY_SUBTASKS, MKBL, MLSH, OFFICE
 
 
+def for_every_baseline_sac(**settings: Any) -> dict[str, Any]:
+    """`baselines` overrides that give each RL baseline's own `sac` section the same settings,
+    for a preset's choices that hold for every method alike (a critic size, a smoke-test
+    budget), as opposed to one method's tuned hyperparameters."""
+    return {name: {"sac": dict(settings)} for name in ("spirl", "vq_spirl", "bc_sac")}
+
+
 @dataclass(frozen=True)
 class EnvPreset:
     """What one `--env` value means."""
@@ -56,6 +63,8 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
               "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
               "checkpoint_every": 25_000, "num_envs": 16, "updates_per_step": 0.75},
     "distill": {"dc_threshold": 2},
+    # Every method's critic gets the same two layers.
+    "baselines": for_every_baseline_sac(critic_layers=2),
 }
 
 PRESETS: dict[str, EnvPreset] = {
@@ -108,6 +117,7 @@ _KITCHEN_COMMON: dict[str, Any] = {
     # MiniKitchen's 4 of 200 (docs/design.md, "Franka Kitchen: horizon, experts and data").
     "distill": {"dc_threshold": 2, "episodes": 300, "dagger_rounds": 2, "dagger_episodes": 50},
     "evaluate": {"episodes": 50},
+    "baselines": for_every_baseline_sac(critic_layers=2),
 }
 
 PRESETS["kitchen-mkbl"] = EnvPreset(
@@ -145,6 +155,7 @@ def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
         "distill": {"dc_threshold": dc_threshold, "episodes": 100, "dagger_rounds": 2,
                     "dagger_episodes": 30},
         "evaluate": {"episodes": 30},
+        "baselines": for_every_baseline_sac(critic_layers=2),
     }
 
 
@@ -179,12 +190,19 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         "distill": {"episodes": 8, "dagger_rounds": 1, "dagger_episodes": 4},
         "evaluate": {"episodes": 4, "num_envs": 4},
         "explain": {"episodes_per_skill": 1, "label_windows": 500},
-        "baselines": {"vq_spirl": {"prior_steps": 40, "prior_batch_size": 64},
-                      "bc_sac": {"steps": 40, "batch_size": 64, "updates_per_step": 0.05},
-                      "cart": {"episodes": 8}},
+        "baselines": {
+            "spirl": {"prior_refit_steps": 20, "sac": {"warmup_transitions": 32,
+                                                        "batch_size": 32}},
+            "vq_spirl": {"prior_steps": 40, "prior_batch_size": 64,
+                         "sac": {"warmup_transitions": 32, "batch_size": 32}},
+            "bc_sac": {"steps": 40, "batch_size": 64,
+                       "sac": {"warmup_transitions": 32, "batch_size": 32,
+                               "updates_per_step": 0.05}},
+            "cart": {"episodes": 8}},
     },
     "small": {
         "pretrain": {"steps": 1500, "prior_refit_steps": 1000},
+        "baselines": {"spirl": {"prior_refit_steps": 1000}},
         "train": {"total_env_steps": 30_000, "eval_every": 10_000, "checkpoint_every": 10_000},
         "distill": {"episodes": 300},
     },

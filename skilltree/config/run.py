@@ -280,6 +280,9 @@ def config_from_dict(d: dict[str, Any]) -> Config:
 
 # -- ranges and cross-field rules, checked once every layer is applied ---------------------------
 
+_SAC_SECTIONS = ("spirl", "vq_spirl", "bc_sac")
+"""Baseline sections with their own `sac` settings."""
+
 _AT_LEAST_1 = (
     "collect.episodes", "collect.workers",
     "pretrain.steps", "pretrain.batch_size", "pretrain.latent_dim", "pretrain.horizon",
@@ -297,6 +300,8 @@ _AT_LEAST_1 = (
     "baselines.vq_spirl.prior_batch_size", "baselines.bc_sac.hidden", "baselines.bc_sac.layers",
     "baselines.bc_sac.batch_size", "baselines.cart.episodes", "baselines.cart.max_depth",
     "baselines.cart.min_samples_leaf",
+    *(f"baselines.{m}.sac.{k}" for m in _SAC_SECTIONS
+      for k in ("batch_size", "replay_capacity", "critic_hidden", "critic_layers")),
 )
 """Sizes, counts and intervals: at least 1."""
 _NOT_NEGATIVE = (
@@ -305,13 +310,18 @@ _NOT_NEGATIVE = (
     "train.warmup_transitions", "train.updates_per_step", "train.codebook_lr",
     "train.codebook_radius", "explain.max_path_states", "baselines.spirl.kl_weight",
     "baselines.spirl.delta", "baselines.vq_spirl.delta", "baselines.vq_spirl.prior_steps",
-    "baselines.bc_sac.steps", "baselines.bc_sac.updates_per_step",
+    "baselines.bc_sac.steps", "baselines.spirl.prior_refit_steps",
+    *(f"baselines.{m}.sac.{k}" for m in _SAC_SECTIONS
+      for k in ("warmup_transitions", "updates_per_step")),
 )
 """Budgets, weights and rates that may be 0 (off) but not negative."""
 _POSITIVE = (
     "pretrain.lr", "pretrain.obs_clip", "pretrain.prior_refit_lr", "train.policy_lr",
     "train.router_lr", "train.critic_lr", "train.alpha_lr", "train.alpha_init",
     "baselines.spirl.action_range", "baselines.vq_spirl.prior_lr", "baselines.bc_sac.lr",
+    "baselines.spirl.prior_refit_lr",
+    *(f"baselines.{m}.sac.{k}" for m in _SAC_SECTIONS
+      for k in ("policy_lr", "critic_lr", "alpha_lr", "alpha_init")),
 )
 """Learning rates and scales: above 0."""
 _FRACTIONS = {
@@ -319,7 +329,8 @@ _FRACTIONS = {
     "pretrain.val_fraction": (0.0, 1.0, "(0, 1)"),
     "train.gamma": (0.0, 1.0, "[0, 1]"),
     "train.tau": (0.0, 1.0, "(0, 1]"),
-    "baselines.bc_sac.gamma": (0.0, 1.0, "[0, 1]"),
+    **{f"baselines.{m}.sac.gamma": (0.0, 1.0, "[0, 1]") for m in _SAC_SECTIONS},
+    **{f"baselines.{m}.sac.tau": (0.0, 1.0, "(0, 1]") for m in _SAC_SECTIONS},
     "baselines.bc_sac.action_clip": (0.0, 1.0, "(0, 1)"),
     "baselines.cart.heldout_fraction": (0.0, 1.0, "[0, 1)"),
 }

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
-from skilltree.fingerprint import EXECUTION, RESUME_SAFE
+from skilltree.config.sac import SACSettings
+from skilltree.fingerprint import EXECUTION, RESUME_SAFE, fingerprint_fields
 
 
 @dataclass
-class TrainConfig:
-    """Stage 2 hyperparameters (defaults: the authors' Kitchen values unless noted)."""
+class TrainConfig(SACSettings):
+    """Stage 2 hyperparameters: SkillTree's SAC settings (`SACSettings`), the tree's own, and
+    the budget and protocol every RL method shares (defaults: the authors' Kitchen values
+    unless noted)."""
 
     total_env_steps: int = field(default=400_000, metadata=RESUME_SAFE)
     """Env steps to train for, summed over envs (paper: 2M for Kitchen; MiniKitchen needs fewer)."""
@@ -17,44 +21,16 @@ class TrainConfig:
     """Envs stepped together by the batched collector."""
     skill_horizon: int = 10
     """h, env steps per skill; must match the skill model's horizon."""
-    batch_size: int = 256
-    """Transitions per gradient update."""
-    policy_lr: float = 3e-4
-    """Adam learning rate of the policy (for a tree: its leaf distributions)."""
     router_lr: float | None = None
     """Adam learning rate of a tree policy's inner nodes (routing); None = `policy_lr`. A slower
     router lets the leaves adapt quickly while the partition of the state space changes slowly
     (docs/design.md, "Tree learning rates and model selection")."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the twin critics."""
-    alpha_lr: float = 3e-4
-    """Adam learning rate of log alpha."""
-    gamma: float = 0.99
-    """Discount per high-level step (h env steps)."""
-    tau: float = 5e-3
-    """Polyak rate of the target critics."""
     delta: float = 1.5
     """Target divergence KL(pi || prior) that alpha is tuned toward (Kitchen 1.5)."""
-    alpha_init: float = 1.0
-    """Initial KL weight alpha."""
-    warmup_transitions: int = 512
-    """High-level transitions collected with the prior before the first update."""
-    updates_per_step: float = 1.0
-    """Gradient updates per high-level transition collected (fractions accumulate)."""
-    replay_capacity: int = 1_000_000
-    """Replay buffer capacity in high-level transitions."""
-    critic_hidden: int = 256
-    """Width of the critic's state trunk phi."""
-    critic_layers: int = 5
-    """Hidden layers of the critic's state trunk phi."""
     critic_embed_dim: int = 64
     """H, the dimension of the factorised critic's inner product (>= K keeps it expressive)."""
     critic_code_hidden: int = 64
     """Width of the critic's code network psi (one hidden layer)."""
-    critic_layer_norm: bool = True
-    """Layer norm before every hidden ReLU of phi and psi (see `skilltree.rl.critic`): without
-    it the critic of a long run can diverge and take the policy with it (docs/design.md,
-    "Critic stability: clipped states and layer norm")."""
     finetune_codebook: bool = True
     """Fine-tune the codebook through the policy loss (the decoder stays frozen)."""
     codebook_lr: float = 1e-4
@@ -89,3 +65,23 @@ class TrainConfig:
     idle 2-core machine; use 1 when another job shares the cores, where 2 threads thrash
     (docs/design.md, "Threads"). The sweep sets 1 per cell. Results do not depend on it (the
     SAC update is bitwise the same with 1 and 2 threads)."""
+
+
+SHARED_TRAIN_FIELDS: tuple[str, ...] = (
+    "total_env_steps", "num_envs", "skill_horizon", "eval_every", "eval_episodes", "keep_best",
+    "checkpoint_every", "log_every", "seed", "num_threads",
+)
+"""`TrainConfig` fields every RL method takes from the run: budget, protocol and bookkeeping."""
+
+
+def method_train_config(train: TrainConfig, sac: SACSettings, **extra: Any) -> TrainConfig:
+    """The `TrainConfig` a baseline trains with: the run's shared fields, the method's own
+    `sac` settings, `extra` (e.g. its `delta`), and `TrainConfig` defaults for the rest, never
+    SkillTree's tuned values."""
+    shared = {name: getattr(train, name) for name in SHARED_TRAIN_FIELDS}
+    return replace(TrainConfig(), **{**shared, **asdict(sac), **extra})
+
+
+def shared_train_fingerprint(train: TrainConfig) -> dict[str, Any]:
+    """The fingerprinted part of `train` that every baseline depends on."""
+    return {k: v for k, v in fingerprint_fields(train).items() if k in SHARED_TRAIN_FIELDS}

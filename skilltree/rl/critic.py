@@ -60,12 +60,15 @@ class StackedLayerNorm(nn.Module):
         return torch.addcmul(self.bias, F.layer_norm(x, x.shape[-1:], eps=self.eps), self.weight)
 
 
-def mlp(in_dim: int, hidden: int, layers: int, out_dim: int) -> nn.Sequential:
-    """``layers`` hidden ReLU layers of width ``hidden``, then a linear output."""
+def mlp(in_dim: int, hidden: int, layers: int, out_dim: int, layer_norm: bool = False
+        ) -> nn.Sequential:
+    """``layers`` hidden ReLU layers of width ``hidden`` (a layer norm before every ReLU if
+    ``layer_norm``), then a linear output."""
     mods: list[nn.Module] = []
     d = in_dim
     for _ in range(layers):
-        mods += [nn.Linear(d, hidden), nn.ReLU()]
+        mods += [nn.Linear(d, hidden), *([nn.LayerNorm(hidden)] if layer_norm else []),
+                 nn.ReLU()]
         d = hidden
     mods.append(nn.Linear(d, out_dim))
     return nn.Sequential(*mods)

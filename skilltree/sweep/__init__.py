@@ -28,7 +28,8 @@ evaluation ACS to ``metrics.csv``. SkillTree is ``pipeline.run_all``; the baseli
 ``skilltree.baselines.runner.run_baseline``; `register_method` adds others.
 
 Modules, in the order a sweep uses them: `config`, `methods`, `plan`, `worker`, `backends`,
-`table`, `table_json`, `curves`, `report`, `run`.
+`table`, `table_json`, `curves`, `report`, `run`; `search` runs one sweep per point of a
+hyperparameter grid and ranks them on validation start states.
 """
 
 from skilltree.sweep.backends import run_local, run_ray
@@ -47,6 +48,7 @@ from skilltree.sweep.plan import (
 )
 from skilltree.sweep.report import TABLE_JSON, write_report
 from skilltree.sweep.run import run_sweep
+from skilltree.sweep.search import parse_grid, run_search
 from skilltree.sweep.table import TableRow, aggregate_table, table_markdown
 from skilltree.sweep.table_json import (
     build_table_json,
@@ -58,6 +60,8 @@ from skilltree.sweep.table_json import (
 from skilltree.sweep.worker import execute_cell
 
 __all__ = [
+    "parse_grid",
+    "run_search",
     "METHODS",
     "TABLE_JSON",
     "Cell",

@@ -49,6 +49,11 @@ class SweepConfig:
     """Run nothing: aggregate the cells already finished and write the tables and figure."""
     progress: bool = True
     """Show a progress bar over cells (cells themselves run without bars; see sweep.log)."""
+    grid: tuple[str, ...] = ()
+    """A hyperparameter search instead of one sweep: SAC settings as NAME=V1,V2,... (e.g.
+    policy_lr=3e-4,1e-3,3e-3 alpha_init=0.1,1.0). Every combination is a trial, run as the
+    sweep `<name>/trial<i>` with the values in each method's own section; search.md ranks the
+    trials per method on validation start states. Run it on development seeds."""
     protocol: str = "dev"
     """Short name of the protocol the cells follow (their seeds and evaluation start states),
     recorded in table.json so a table says how it was produced; dev = development runs."""

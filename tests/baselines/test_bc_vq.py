@@ -10,6 +10,7 @@ import torch
 from skilltree.baselines import vq_spirl
 from skilltree.baselines.bc_sac import BCSACConfig, bc_sac_train_config, fit_bc, identity_decode
 from skilltree.baselines.vq_spirl import MLPSkillPrior, VQSpirlConfig, fit_mlp_prior
+from skilltree.config.sac import SACSettings
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import SkillTreeError
@@ -58,9 +59,13 @@ def test_behaviour_cloning_recovers_a_known_policy(tmp_path) -> None:
 
 
 def test_flat_sac_settings_and_identity_decoder() -> None:
-    train = TrainConfig(gamma=0.99, skill_horizon=10, delta=1.5, updates_per_step=1.0)
-    flat = bc_sac_train_config(train, BCSACConfig(gamma=0.95, updates_per_step=0.5), 3, seed=7)
+    train = TrainConfig(gamma=0.99, skill_horizon=10, delta=1.5, updates_per_step=1.0,
+                        policy_lr=3e-3, total_env_steps=1234)
+    own = BCSACConfig(sac=SACSettings(gamma=0.95, updates_per_step=0.5, policy_lr=1e-4))
+    flat = bc_sac_train_config(train, own, 3, seed=7)
     assert (flat.skill_horizon, flat.gamma, flat.updates_per_step, flat.seed) == (1, 0.95, 0.5, 7)
+    # its own learning rate, the run's budget
+    assert (flat.policy_lr, flat.total_env_steps) == (1e-4, 1234)
     assert flat.delta == 3.0  # target entropy -act_dim <=> E[log pi] -> 3
     assert bc_sac_train_config(train, BCSACConfig(target_entropy=-1.0), 3, 0).delta == 1.0
     a = torch.tensor([[0.3, -1.0, 1.0]])

@@ -26,6 +26,10 @@ from skilltree.baselines.spirl import (
     save_policy,
     squashed_gaussian_log_prob,
 )
+from skilltree.baselines.spirl.skills import refit_gaussian_prior, window_posteriors
+from skilltree.config.baselines import SpirlConfig
+from skilltree.config.pretrain import PretrainConfig
+from skilltree.data.episode import Episode
 from skilltree.models.skill_model import SkillModel, SkillModelConfig
 from skilltree.rl.replay import Batch
 from skilltree.rl.sac import TrainConfig
@@ -274,3 +278,63 @@ def test_same_seed_same_update() -> None:
 
     first, second = run(), run()
     assert all(torch.equal(a, b) for a, b in zip(first, second, strict=True))
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_critic_has_a_layer_norm_before_every_hidden_relu_when_configured(layer_norm) -> None:
+    model = _model()
+    cfg = TrainConfig(critic_hidden=16, critic_layers=3, skill_horizon=5,
+                      critic_layer_norm=layer_norm)
+    agent = SquashedGaussianSAC(model.prior, model.normalize_obs, cfg, 2.0, prior=model.prior)
+    for critic in (*agent.critic, *agent.critic_target):
+        kinds = [type(m).__name__ for m in critic]
+        hidden = ["Linear", "LayerNorm", "ReLU"] if layer_norm else ["Linear", "ReLU"]
+        assert kinds == hidden * 3 + ["Linear"]
+
+
+def _episodes(n: int = 12, length: int = 30, seed: int = 0) -> list[Episode]:
+    """States on a random walk; actions a fixed function of the state, so windows are
+    learnable and their posteriors depend on the first state."""
+    rng = np.random.default_rng(seed)
+    eps = []
+    for i in range(n):
+        obs = np.cumsum(rng.normal(size=(length + 1, 4)), axis=0).astype(np.float32) * 0.1
+        act = np.tanh(obs[:-1, :2] + obs[:-1, 2:]).astype(np.float32)
+        eps.append(Episode(observations=obs, actions=act, rewards=np.zeros(length, np.float32),
+                           terminations=np.zeros(length, bool),
+                           truncations=np.eye(1, length, length - 1, dtype=bool)[0],
+                           id=i))
+    return eps
+
+
+def test_prior_refit_lowers_the_prior_to_posterior_kl_and_moves_only_the_prior() -> None:
+    episodes = _episodes()
+    model = _model()
+    model.normalizer.fit(np.concatenate([ep.observations for ep in episodes]))
+    pretrain = PretrainConfig(batch_size=32, seed=0)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    report = refit_gaussian_prior(model, episodes[:9], episodes[9:], pretrain,
+                                  SpirlConfig(prior_refit_steps=300, prior_refit_lr=3e-3))
+    assert report["train_prior_kl_after"] < 0.5 * report["train_prior_kl_before"]
+    assert report["val_prior_kl_after"] < report["val_prior_kl_before"]
+    assert report["val_kl_to_standard_normal"] > 0
+    changed = {k for k, v in model.state_dict().items() if not torch.equal(v, before[k])}
+    assert changed and all(k.startswith("prior.") for k in changed)
+    # the recorded KL is the closed form on every window: recompute one value by hand
+    x, m, ls = window_posteriors(model, episodes[9:])
+    assert len(x) == 3 * (30 - 5 + 1)
+    with torch.no_grad():
+        by_hand = float(gaussian_kl(m, ls, *model.prior(x)).mean())
+    assert report["val_prior_kl_after"] == pytest.approx(by_hand, rel=1e-6)
+
+
+def test_prior_refit_off_reports_the_kl_and_changes_nothing() -> None:
+    episodes = _episodes()
+    model = _model()
+    model.normalizer.fit(np.concatenate([ep.observations for ep in episodes]))
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    report = refit_gaussian_prior(model, episodes[:9], episodes[9:], PretrainConfig(),
+                                  SpirlConfig(prior_refit_steps=0))
+    assert set(report) == {"val_kl_to_standard_normal", "train_prior_kl_before",
+                           "val_prior_kl_before"}
+    assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())

@@ -11,8 +11,8 @@ import sys
 
 import pytest
 
-SECTION_MODULES = ["collect", "pretrain", "train", "distill", "evaluate", "explain", "baselines",
-                   "presets", "run"]
+SECTION_MODULES = ["collect", "pretrain", "sac", "train", "distill", "evaluate", "explain",
+                   "baselines", "presets", "run"]
 
 
 @pytest.mark.parametrize("name", SECTION_MODULES)
@@ -23,10 +23,15 @@ def test_every_config_field_has_a_docstring(name: str) -> None:
                and obj.__module__ == module.__name__]
     assert classes, f"skilltree.config.{name} defines no dataclass"
     for cls in classes:
-        body = ast.parse(inspect.getsource(cls)).body[0].body
-        documented = {node.target.id for node, nxt in zip(body, body[1:], strict=False)
-                      if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
-                      and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)}
+        documented: set[str] = set()
+        for base in cls.__mro__:  # fields a dataclass inherits are documented where declared
+            if not dataclasses.is_dataclass(base):
+                continue
+            body = ast.parse(inspect.getsource(base)).body[0].body
+            documented |= {
+                node.target.id for node, nxt in zip(body, body[1:], strict=False)
+                if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)}
         assert documented == {f.name for f in dataclasses.fields(cls)}, cls.__name__
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -30,7 +29,7 @@ from torch import nn
 from skilltree.baselines.spirl.gaussian import squashed_gaussian_log_prob
 from skilltree.baselines.spirl.model import GaussianMLP
 from skilltree.config.baselines import SpirlConfig
-from skilltree.config.train import TrainConfig
+from skilltree.config.train import TrainConfig, method_train_config
 from skilltree.rl import losses
 from skilltree.rl.critic import mlp, polyak_update
 from skilltree.rl.replay import Batch
@@ -43,8 +42,9 @@ class SquashedGaussianSAC(nn.Module):
     `policy` (copied) initialises the pre-squash Gaussian; `prior` (copied, frozen) is the
     Gaussian p(z|s) of the regulariser d = log pi - log p, or None for d = log pi. `normalize`
     maps raw states to the networks' inputs. Hyperparameters come from `config` (`TrainConfig`:
-    learning rates, gamma per transition, tau, alpha_init, critic size, `delta` as the target of
-    d, `skill_horizon` as the env steps per transition for the discount of cut-short ones).
+    learning rates, gamma per transition, tau, alpha_init, critic size and layer norm, `delta`
+    as the target of d, `skill_horizon` as the env steps per transition for the discount of
+    cut-short ones).
     """
 
     def __init__(self, policy: GaussianMLP, normalize: Callable[[Any], torch.Tensor],
@@ -59,8 +59,8 @@ class SquashedGaussianSAC(nn.Module):
         obs_dim, act_dim = policy.in_dim, policy.out_dim
         self.act_dim = act_dim
         self.critic = nn.ModuleList(
-            [mlp(obs_dim + act_dim, config.critic_hidden, config.critic_layers, 1)
-             for _ in range(2)])
+            [mlp(obs_dim + act_dim, config.critic_hidden, config.critic_layers, 1,
+                 layer_norm=config.critic_layer_norm) for _ in range(2)])
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(config.alpha_init)))
         self._critic_params = list(self.critic.parameters())
@@ -165,5 +165,5 @@ def gaussian_act(policy: GaussianMLP, normalize: Callable[[Any], torch.Tensor], 
 
 
 def spirl_train_config(train: TrainConfig, spirl: SpirlConfig, seed: int) -> TrainConfig:
-    """Stage 2's SAC settings with SPiRL's target divergence and the run's seed."""
-    return replace(train, delta=spirl.delta, seed=seed)
+    """SPiRL's own SAC settings and target divergence on the run's shared budget and seed."""
+    return method_train_config(train, spirl.sac, delta=spirl.delta, seed=seed)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from skilltree.baselines.spirl.gaussian import gaussian_kl, kl_to_standard_normal
 from skilltree.baselines.spirl.model import SpirlModelConfig, SpirlSkillModel
 from skilltree.config.baselines import SpirlConfig
 from skilltree.config.pretrain import PretrainConfig
@@ -80,7 +81,63 @@ def pretrain_spirl(pretrain: PretrainConfig, spirl: SpirlConfig, episodes: Seque
                 logger.log(done, last_val, prefix="val/")
             bar.update(advance=1, info=f"recon {float(out['recon'].detach()):.4f}")
     model.eval()
+    refit = refit_gaussian_prior(model, train_eps, val_source, pretrain, spirl)
     summary = {"steps": pretrain.steps, "wall_time_s": time.perf_counter() - start,
                "train_episodes": len(train_eps), "val_episodes": len(val_eps),
-               **{f"val_{k}": v for k, v in last_val.items()}}
+               **{f"val_{k}": v for k, v in last_val.items()}, "prior_refit": refit}
     return model, summary
+
+
+@torch.no_grad()
+def window_posteriors(model: SpirlSkillModel, episodes: Sequence[Episode], chunk: int = 4096
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Normalised first state, posterior mean and log-std of EVERY full window of `episodes`."""
+    h = model.config.horizon
+    sampler = WindowSampler([ep for ep in episodes if ep.length >= h], h)
+    states, means, log_stds = [], [], []
+    for lo in range(0, sampler.num_windows, chunk):
+        obs, act = sampler.gather(np.arange(lo, min(lo + chunk, sampler.num_windows)))
+        mean, log_std = model.encode(torch.from_numpy(obs), torch.from_numpy(act))
+        states.append(model.normalize_obs(torch.from_numpy(obs[:, 0])))
+        means.append(mean)
+        log_stds.append(log_std)
+    return torch.cat(states), torch.cat(means), torch.cat(log_stds)
+
+
+def refit_gaussian_prior(model: SpirlSkillModel, train_eps: Sequence[Episode],
+                         val_eps: Sequence[Episode], pretrain: PretrainConfig,
+                         spirl: SpirlConfig) -> dict[str, float]:
+    """Fit ``model.prior`` alone to the frozen encoder's posteriors (KL(q || p), the joint
+    objective's prior term); return the mean KL on every train and validation window before
+    and after, and the validation posteriors' KL to N(0, I).
+
+    Deterministic given the model and the configs; only the prior's parameters change.
+    """
+    sets = {"train": window_posteriors(model, train_eps),
+            "val": window_posteriors(model, val_eps)}
+
+    @torch.no_grad()
+    def prior_kl() -> dict[str, float]:
+        return {name: float(gaussian_kl(m, ls, *model.prior(x)).mean())
+                for name, (x, m, ls) in sets.items()}
+
+    x_val, m_val, ls_val = sets["val"]
+    report = {"val_kl_to_standard_normal": float(kl_to_standard_normal(m_val, ls_val).mean()),
+              **{f"{name}_prior_kl_before": v for name, v in prior_kl().items()}}
+    if spirl.prior_refit_steps <= 0:
+        return report
+    x, mean, log_std = sets["train"]
+    prior = model.prior
+    prior.train()
+    opt = torch.optim.Adam(prior.parameters(), lr=spirl.prior_refit_lr)
+    rng = np.random.default_rng(pretrain.seed + 5)
+    with torch.enable_grad():
+        for _ in range(spirl.prior_refit_steps):
+            idx = torch.from_numpy(rng.integers(0, len(x), size=pretrain.batch_size))
+            loss = gaussian_kl(mean[idx], log_std[idx], *prior(x[idx])).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    prior.zero_grad(set_to_none=True)
+    prior.eval()
+    return report | {f"{name}_prior_kl_after": v for name, v in prior_kl().items()}
