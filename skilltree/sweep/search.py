@@ -10,7 +10,8 @@ the policy its run kept (`train.json`'s ``eval``, the mean over its evaluation m
 `keep_best` selects it), averaged over the sweep's seeds, which should be development seeds.
 CART has no RL settings of its own; it imitates the SPiRL agent of its trial. The result,
 ``<name>/search.json`` and ``search.md``, lists every trial's score per method and marks each
-method's best, so a table run can take each method's own best settings.
+method's best; ``best-<env>.json`` is an override file (`skilltree sweep --config`) that gives
+every method its own best settings, for the table run.
 """
 
 from __future__ import annotations
@@ -22,13 +23,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import fields, replace
 from typing import Any
 
+from skilltree.config import deep_merge
 from skilltree.config.sac import SACSettings
 from skilltree.errors import SkillTreeError
 from skilltree.io import read_json, write_json, write_text
 from skilltree.rl.loop import selection_score
 from skilltree.sweep.config import SweepConfig
 from skilltree.sweep.methods import METHODS, MethodSpec
-from skilltree.sweep.plan import is_cell_done, plan_cells
+from skilltree.sweep.plan import is_cell_done, parse_overrides, plan_cells
 from skilltree.sweep.run import run_sweep
 
 SECTIONS: dict[str, str | None] = {
@@ -144,7 +146,20 @@ def write_search_report(sweep: SweepConfig, trials: Sequence[Mapping[str, Any]],
               "score": "validation ACS of the kept policy, mean over seeds", "tasks": table}
     write_json(sweep.root / "search.json", result)
     write_text(sweep.root / "search.md", search_markdown(result))
+    for env, per_method in table.items():
+        write_json(sweep.root / f"best-{env}.json", best_overrides(per_method))
     return result
+
+
+def best_overrides(per_method: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, Any]:
+    """An override file (`--config`) giving each method its best trial's settings in its own
+    section; methods without a complete trial are left out."""
+    out: dict[str, Any] = {}
+    for method, rows in per_method.items():
+        best = next((r for r in rows if r["best"]), None)
+        if best is not None:
+            out = deep_merge(out, parse_overrides(trial_overrides(best["settings"], [method])))
+    return out
 
 
 def search_markdown(result: Mapping[str, Any]) -> str:

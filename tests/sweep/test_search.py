@@ -73,6 +73,8 @@ def test_search_ranks_trials_on_validation_per_method_and_resumes(tmp_path) -> N
     assert [r["best"] for r in rows] == [False, False, False, True, False, False]
     assert rows[3]["seeds"] == [0, 1]
     assert read_json(tmp_path / "search" / "search.json") == result
+    assert read_json(tmp_path / "search" / "best-minikitchen-mkbl.json") == {
+        "train": {"policy_lr": 1e-3, "alpha_init": 1.0}}
     md = (tmp_path / "search" / "search.md").read_text()
     assert "| skilltree | 1.55 | 2.05 | 2.55 | **3.05** | 0.55 | 1.05 |" in md
     # every trial is an ordinary resumable sweep: nothing reruns
