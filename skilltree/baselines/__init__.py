@@ -5,12 +5,12 @@ same environment, dataset, env-step budget and evaluation as SkillTree (see `run
 `evaluate_baseline_run(path)` recomputes a finished run's final table without writing.
 """
 
+from skilltree.baselines.context import baseline_run_name
 from skilltree.baselines.runner import (
     BASELINES,
     BaselineConfig,
     baseline_config,
     baseline_fingerprint,
-    baseline_run_name,
     evaluate_baseline_run,
     run_baseline,
 )

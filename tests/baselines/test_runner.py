@@ -14,9 +14,16 @@ import pytest
 import torch
 
 from skilltree import pipeline
-from skilltree.baselines import BASELINES, baseline_run_name, evaluate_baseline_run, run_baseline
+from skilltree.baselines import (
+    BASELINES,
+    baseline_fingerprint,
+    baseline_run_name,
+    evaluate_baseline_run,
+    run_baseline,
+)
 from skilltree.baselines.bc_sac import identity_decode
 from skilltree.baselines.cart import CartPolicy
+from skilltree.baselines.context import REUSABLE_STAGES, make_run
 from skilltree.baselines.spirl import ContinuousSelector
 from skilltree.config import build_config
 from skilltree.envs.factory import make_env
@@ -204,3 +211,23 @@ def test_cli_baseline_and_run_method_reach_the_same_baseline_run(runs, capsys) -
     assert main(["baseline", *_cli_args(cfg)]) == 2
     captured = capsys.readouterr()
     assert "usage: skilltree baseline NAME" in captured.out + captured.err
+
+
+def test_play_data_stages_are_reused_from_another_task_under_the_same_fingerprint(runs) -> None:
+    cfg, _, _ = runs
+    other = replace(build_config("minikitchen-mlsh", "tiny", OVERRIDES), runs_root=cfg.runs_root,
+                    progress=False)
+    assert other.dataset_ref() == cfg.dataset_ref()
+    for name, stage in (("spirl", "spirl_pretrain"), ("bc-sac", "bc")):
+        source = _dir(cfg, name)
+        run = make_run(other, other.baselines, name)
+        assert run.run_dir.path != source.path and not run.done(stage)
+        assert run.reuse(stage) and run.done(stage)
+        for f in REUSABLE_STAGES[stage]:
+            assert run.run_dir.file(f).read_bytes() == source.file(f).read_bytes()
+        assert read_json(run.run_dir.done_marker(stage))["reused_from"] == str(source.path)
+    # another Stage-1 budget is another fingerprint: nothing to reuse
+    changed = replace(other, pretrain=replace(other.pretrain, steps=11), run_name="x")
+    assert not make_run(changed, changed.baselines, "spirl").reuse("spirl_pretrain")
+    # the task's RL stage is never shared
+    assert baseline_fingerprint(other, "spirl") != baseline_fingerprint(cfg, "spirl")
