@@ -16,3 +16,8 @@ class DatasetError(SkillTreeError):
 
 class ArtifactError(SkillTreeError):
     """A run-directory artifact that is missing, corrupt, or belongs to another configuration."""
+
+
+class EnvWorkerError(SkillTreeError):
+    """An environment worker process died, raised or stopped answering
+    (`skilltree.envs.parallel`)."""

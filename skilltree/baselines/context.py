@@ -119,7 +119,7 @@ class BaselineRun:
                                seconds=time.perf_counter() - started)
 
     def env(self, num_envs: int, seed: int) -> Any:
-        return make_env(self.cfg.preset, num_envs, seed)
+        return make_env(self.cfg.preset, num_envs, seed, workers=self.cfg.train.env_workers)
 
     def train_config(self, train: TrainConfig) -> TrainConfig:
         return replace(train, seed=self.cfg.seed)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
+from skilltree.fingerprint import EXECUTION
 from skilltree.protocol import evaluation_offset
 
 
@@ -22,6 +23,9 @@ class EvaluateConfig:
     during development has seen them."""
     seed_offset: int | None = None
     """Start states use seed + this offset; None = the split's own offset."""
+    env_workers: int = field(default=1, metadata=EXECUTION)
+    """Worker processes that step the evaluation, roll-out and closed-loop envs
+    (`skilltree.envs.parallel`); 1 steps them in this process. Results do not depend on it."""
 
     def start_seed(self, seed: int) -> int:
         """The generator seed of the final table's start states for run seed `seed`."""

@@ -60,6 +60,10 @@ class TrainConfig(SACSettings):
     """Log averaged update scalars every this many env steps."""
     seed: int = 0
     """Seed of network initialisation, rollouts, replay sampling and evaluation."""
+    env_workers: int = field(default=1, metadata=EXECUTION)
+    """Worker processes that step the training and validation envs, each owning its share of
+    the `num_envs` simulations (`skilltree.envs.parallel`); 1 steps them in this process.
+    Results do not depend on it: envs are seeded by index, so the transitions are the same."""
     num_threads: int = field(default=2, metadata=EXECUTION)
     """torch intra-op threads during training (restored afterwards). 2 uses both cores of an
     idle 2-core machine; use 1 when another job shares the cores, where 2 threads thrash
@@ -69,7 +73,7 @@ class TrainConfig(SACSettings):
 
 SHARED_TRAIN_FIELDS: tuple[str, ...] = (
     "total_env_steps", "num_envs", "skill_horizon", "eval_every", "eval_episodes", "keep_best",
-    "checkpoint_every", "log_every", "seed", "num_threads",
+    "checkpoint_every", "log_every", "seed", "num_threads", "env_workers",
 )
 """`TrainConfig` fields every RL method takes from the run: budget, protocol and bookkeeping."""
 

@@ -1,7 +1,8 @@
 """Environments and datasets for a preset: the one place that maps a family to its code.
 
 `make_env` builds the batched environment every stage steps (the preset's task, or its
-task-free play variant); `load_play_data` opens the dataset a run learns from, puts its
+task-free play variant), in this process or split over worker processes
+(`skilltree.envs.parallel`); `load_play_data` opens the dataset a run learns from, puts its
 observations in the layout of the preset's environment (`adapt_dataset`) and checks it against
 that environment's spaces (`env_spaces`). A new environment family is added here and in
 `skilltree.config.presets`.
@@ -12,6 +13,7 @@ from __future__ import annotations
 import importlib
 import os
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +23,18 @@ from minari.serialization import deserialize_space
 from skilltree.config.presets import EnvPreset
 from skilltree.data.minari_read import OfflineDataset, load_dataset
 from skilltree.data.validate import check_fits_env, dataset_error
-from skilltree.envs.minikitchen import BatchedMiniKitchen, MiniKitchenEnv
+from skilltree.envs.minikitchen import (
+    BatchedMiniKitchen,
+    MiniKitchenEnv,
+    sample_start_observations,
+)
+from skilltree.envs.parallel import (
+    EnvMaker,
+    ParallelEnv,
+    PerEnvSeeding,
+    ResetSeeding,
+    StartObservationSeeding,
+)
 from skilltree.errors import SkillTreeError
 
 
@@ -47,25 +60,41 @@ def _ogbench_module(preset: EnvPreset, module: str) -> Any:
 
 
 def make_env(preset: EnvPreset, num_envs: int, seed: int, play: bool = False,
-             max_episode_steps: int | None = None) -> Any:
+             max_episode_steps: int | None = None, workers: int = 1) -> Any:
     """The batched environment of the preset's task (or, with `play`, its task-free variant).
 
     `max_episode_steps` overrides the preset's horizon (the closed-loop check replays
-    demonstrations longer than an evaluation episode on the play env)."""
+    demonstrations longer than an evaluation episode on the play env). `workers` > 1 steps the
+    envs in that many processes (`skilltree.envs.parallel.ParallelEnv`), with the same
+    transitions as the serial env of the same seed."""
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    make, seeding = env_builder(preset, seed, play, max_episode_steps)
+    if workers == 1:
+        return make(num_envs)
+    return ParallelEnv(make, num_envs, workers, seed, seeding)
+
+
+def env_builder(preset: EnvPreset, seed: int, play: bool = False,
+                max_episode_steps: int | None = None) -> tuple[EnvMaker, ResetSeeding]:
+    """(``make(num_envs)`` -> the family's serial batched env, how that env seeds its resets):
+    what `make_env` builds, and what a `ParallelEnv` needs to split it over workers."""
     tasks = () if play else preset.tasks
     steps = preset.max_episode_steps if max_episode_steps is None else int(max_episode_steps)
+    cls: Any
+    seeding: ResetSeeding = PerEnvSeeding()
     if preset.family == "minikitchen":
-        return BatchedMiniKitchen(num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
-    if preset.family == "kitchen":
-        return _kitchen_module(preset).BatchedKitchenEnv(num_envs, tasks=tasks,
-                                                   max_episode_steps=steps, seed=seed)
-    if preset.family == "calvin":
-        return _ogbench_module(preset, "scene").BatchedSceneEnv(
-            num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
-    if preset.family == "office":
-        return _ogbench_module(preset, "cube").BatchedCubeEnv(
-            num_envs, tasks=tasks, max_episode_steps=steps, seed=seed)
-    raise SkillTreeError(f"no batched environment for family '{preset.family}'")
+        cls = BatchedMiniKitchen
+        seeding = StartObservationSeeding(sample_start_observations)
+    elif preset.family == "kitchen":
+        cls = _kitchen_module(preset).BatchedKitchenEnv
+    elif preset.family == "calvin":
+        cls = _ogbench_module(preset, "scene").BatchedSceneEnv
+    elif preset.family == "office":
+        cls = _ogbench_module(preset, "cube").BatchedCubeEnv
+    else:
+        raise SkillTreeError(f"no batched environment for family '{preset.family}'")
+    return partial(cls, tasks=tasks, max_episode_steps=steps, seed=seed), seeding
 
 
 def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:

@@ -26,7 +26,7 @@ def rollout_high_level(cfg: Config, model: Any, tree: Any, codebook: torch.Tenso
     is what runs, unless `actor` (raw states -> skills, e.g. a distilled CART's `predict`) is
     given: then `actor` acts and the policy only labels the states it visits (DAgger).
     """
-    env = make_env(cfg.preset, cfg.evaluate.num_envs, seed)
+    env = make_env(cfg.preset, cfg.evaluate.num_envs, seed, workers=cfg.evaluate.env_workers)
     rng = np.random.default_rng(seed + 1)
     last: dict[str, np.ndarray] = {}
 

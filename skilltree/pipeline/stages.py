@@ -113,7 +113,8 @@ def run_pretrain(cfg: Config) -> dict[str, Any]:
     closed = closed_loop_check(
         model, held_out,
         env_factory=lambda n, steps: make_env(cfg.preset, n, cfg.seed, play=True,
-                                              max_episode_steps=steps),
+                                              max_episode_steps=steps,
+                                              workers=cfg.evaluate.env_workers),
         # Data without expert labels (e.g. D4RL/kitchen/mixed-v2): name the env's subtasks.
         subtask_names=data.subtask_names or FAMILY_SUBTASKS[cfg.preset.family],
     )
@@ -137,7 +138,8 @@ def run_train(cfg: Config) -> dict[str, Any]:
     require(cfg, run_dir, "pretrain", "train")
     model = skill_model(run_dir)
     result = train(replace(cfg.train, seed=cfg.seed), model,
-                   lambda n, seed: make_env(cfg.preset, n, seed), run_dir, resume=cfg.resume,
+                   lambda n, seed: make_env(cfg.preset, n, seed, workers=cfg.train.env_workers),
+                   run_dir, resume=cfg.resume,
                    progress=cfg.progress)
     write_json(run_dir.file("train.json"), result)
     finish(cfg, run_dir, "train", started)
@@ -258,7 +260,7 @@ def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
     distilled = distilled_trees(cfg, run_dir)
     ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
     seed = ecfg.start_seed(cfg.seed)
-    env = make_env(cfg.preset, ecfg.num_envs, seed)
+    env = make_env(cfg.preset, ecfg.num_envs, seed, workers=ecfg.env_workers)
     return [evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
                             leaves)
             for name, select, cb, leaves in run_policies(cfg, model, tree, codebook, distilled,
@@ -275,7 +277,8 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     distilled = distilled_trees(cfg, run_dir)
     xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
     matrix_seed = cfg.seed + protocol.EXPLAIN_MATRIX_OFFSET
-    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, matrix_seed, play=True)
+    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, matrix_seed, play=True,
+                        workers=cfg.evaluate.env_workers)
     subtasks = list(play_env.subtasks)
     k = len(codebook)
 

@@ -17,7 +17,8 @@ uninterrupted one on CPU.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -74,6 +75,17 @@ class OnlineLearner(Protocol):
     def load(self, ckpt: Checkpoint) -> None:
         """Restore what `save` added."""
         ...
+
+
+@contextmanager
+def closing_envs(*envs: Any) -> Iterator[None]:
+    """Close the envs (those that have `close`) when the block ends, however it ends: worker
+    processes of a parallel env stop with the loop that used them."""
+    try:
+        yield
+    finally:
+        for env in envs:
+            getattr(env, "close", lambda: None)()
 
 
 def evaluate_modes(learner: OnlineLearner, env: Any, episodes: int, seed: int
@@ -170,7 +182,7 @@ def train_online(learner: OnlineLearner, config: TrainConfig, env_factory: EnvFa
     info_of = getattr(learner, "progress_info", None)
     began = time.time()
     ckpt = store.load() if resume else None
-    with MetricsLogger(run_dir, stage) as logger:
+    with MetricsLogger(run_dir, stage) as logger, closing_envs(env, eval_env):
         if ckpt is not None:
             st, rng, best_state = _restore(ckpt, learner, collector, config_fp)
             logger.truncate_after(st.steps)
