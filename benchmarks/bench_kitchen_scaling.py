@@ -19,7 +19,9 @@ time per env step against raw single-process simulation.
    issue's target is <= 1.1 on 2 cores.
 
 Prints one JSON object (also written to `--out`): machine, CPU count, the load averages before
-and after each measurement, and every rate. W larger than the number of envs is capped at one
+and after each measurement, every rate, and for raw simulation the CPU milliseconds per env step
+of this process and its workers together (Linux), which a machine shared with other jobs
+distorts less than wall time. W larger than the number of envs is capped at one
 env per worker.
 """
 
@@ -58,14 +60,29 @@ def build(preset: Any, num_envs: int, seed: int, workers: int | None) -> Any:
     return ParallelEnv(make, num_envs, workers, seed, seeding)
 
 
-def raw_rate(env: Any, env_steps: int, seed: int = 0) -> float:
-    """Env steps per second of random actions with masked resets (after 2 warm-up steps)."""
+def cpu_seconds(env: Any) -> float:
+    """CPU seconds used so far by this process and the env's worker processes (read from
+    Linux's /proc; this process alone elsewhere)."""
+    total = time.process_time()
+    for pid in getattr(env, "pids", []):
+        try:
+            fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+def raw_rate(env: Any, env_steps: int, seed: int = 0) -> tuple[float, float]:
+    """(env steps per second, CPU milliseconds per env step) of random actions with masked
+    resets, after 2 warm-up steps. CPU time adds up this process and the workers: on a
+    machine shared with other jobs it shows the cost that wall time hides."""
     rng = np.random.default_rng(seed)
     n = env.num_envs
     env.reset(seed=seed)
     for _ in range(2):
         env.step(rng.uniform(-1, 1, (n, env.act_dim)).astype(np.float32))
-    steps, start = 0, time.perf_counter()
+    steps, start, cpu = 0, time.perf_counter(), cpu_seconds(env)
     while steps < env_steps:
         _, _, terminated, truncated, _ = env.step(
             rng.uniform(-1, 1, (n, env.act_dim)).astype(np.float32))
@@ -73,7 +90,8 @@ def raw_rate(env: Any, env_steps: int, seed: int = 0) -> float:
         ended = terminated | truncated
         if ended.any():
             env.reset(mask=ended)
-    return steps / (time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    return steps / wall, 1000 * (cpu_seconds(env) - cpu) / steps
 
 
 def rl_rate(cfg: Any, num_envs: int, env_steps: int, threads: int, workers: int | None) -> float:
@@ -112,21 +130,41 @@ def skipped_evaluations() -> Iterator[None]:
 
 
 def measured(fn: Any, *args: Any) -> dict[str, Any]:
+    """`fn(*args)`'s rate (and CPU cost, where it returns one) with its wall time and the load
+    averages before and after."""
     before = os.getloadavg()
     start = time.perf_counter()
-    rate = fn(*args)
-    return {"env_steps_per_s": round(rate, 1), "seconds": round(time.perf_counter() - start, 1),
-            "load_before": [round(x, 2) for x in before],
-            "load_after": [round(x, 2) for x in os.getloadavg()]}
+    out = fn(*args)
+    rate, cpu_ms = out if isinstance(out, tuple) else (out, None)
+    row = {"env_steps_per_s": round(rate, 1), "seconds": round(time.perf_counter() - start, 1),
+           "load_before": [round(x, 2) for x in before],
+           "load_after": [round(x, 2) for x in os.getloadavg()]}
+    if cpu_ms is not None:
+        row["cpu_ms_per_env_step"] = round(cpu_ms, 2)
+    return row
 
 
 def commit() -> str | None:
+    """The checked-out commit, `+dirty` when the working tree differs from it."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
+                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True, cwd=os.path.dirname(__file__))
+        head = git("rev-parse", "--short", "HEAD")
+        return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
     except (OSError, subprocess.SubprocessError):
         return None
-    return out.stdout.strip()
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo), else what `platform` knows."""
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main() -> None:
@@ -169,7 +207,7 @@ def main() -> None:
 
     report = {"env": args.env, "num_envs": args.num_envs, "env_steps": args.env_steps,
               "rl_env_steps": args.rl_env_steps, "threads": args.threads, "commit": commit(),
-              "machine": platform.processor() or platform.machine(),
+              "machine": cpu_model(),
               "cpu_count": os.cpu_count(), "raw": raw, "rl": rl}
     print(json.dumps(report, indent=1))
     if args.out:

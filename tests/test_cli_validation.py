@@ -128,6 +128,7 @@ def test_a_baseline_refuses_the_same_dataset(tmp_path, monkeypatch, capsys, wide
      "pretrain.horizon must be >= 1, got 0"),
     (["--pretrain.num-skills", "1"], "pretrain.num_skills (K) must be >= 2, got 1"),
     (["--pretrain.prior-depth", "0"], "pretrain.prior_depth must be >= 1, got 0"),
+    (["--train.env-workers", "0"], "train.env_workers must be >= 1, got 0"),
     (["--train.total-env-steps", "-5"], "train.total_env_steps must be >= 0, got -5"),
     (["--train.policy-lr", "-0.1"], "train.policy_lr must be > 0, got -0.1"),
     (["--train.gamma", "1.5"], "train.gamma must be in [0, 1], got 1.5"),

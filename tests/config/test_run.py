@@ -76,9 +76,10 @@ def test_stage_fingerprints_track_upstream_changes():
     assert base.stage_fingerprint("pretrain") != reseeded.stage_fingerprint("pretrain")
     # Thread and worker counts change speed, not results: no stage reruns for them.
     faster = apply_overrides(base, {"collect": {"workers": 7}, "pretrain": {"num_threads": 3},
-                                    "train": {"num_threads": 5}})
+                                    "train": {"num_threads": 5, "env_workers": 4},
+                                    "evaluate": {"env_workers": 3}})
     assert all(base.stage_fingerprint(s) == faster.stage_fingerprint(s)
-               for s in ("collect", "pretrain", "train", "explain"))
+               for s in ("collect", "pretrain", "train", "distill", "evaluate", "explain"))
 
 
 def test_minikitchen_preset_collects_its_measured_dataset_size() -> None:

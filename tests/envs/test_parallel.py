@@ -223,13 +223,12 @@ def test_workers_end_with_their_parent(tmp_path, how) -> None:
     their pipe close)."""
     script = tmp_path / "parent.py"
     script.write_text(textwrap.dedent(f"""
-        import sys, time
-                from skilltree.envs.minikitchen import BatchedMiniKitchen, sample_start_observations
-        from skilltree.envs.parallel import ParallelEnv, StartObservationSeeding
+        import time
+        from skilltree.config.presets import PRESETS
+        from skilltree.envs.factory import make_env
 
         if __name__ == "__main__":
-            env = ParallelEnv(partial(BatchedMiniKitchen), 4, 2, 0,
-                              StartObservationSeeding(sample_start_observations))
+            env = make_env(PRESETS["minikitchen-mkbl"], 4, 0, workers=2)
             print(*env.pids, flush=True)
             if {how!r} == "killed":
                 time.sleep(600)
