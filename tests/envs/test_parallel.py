@@ -5,6 +5,7 @@ behind."""
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import multiprocessing
 import os
 import signal
@@ -270,22 +271,6 @@ def test_kitchen_same_transitions_with_two_workers() -> None:
         _assert_same(serial, script(env))
 
 
-class _KillWorkerAfter:
-    """Wraps a `ParallelEnv`: SIGKILLs its worker 1 before its ``calls + 1``-th step."""
-
-    def __init__(self, env: ParallelEnv, calls: int):
-        self.env, self.calls = env, calls
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def step(self, actions):
-        self.calls -= 1
-        if self.calls < 0:
-            os.kill(self.env.pids[1], signal.SIGKILL)
-        return self.env.step(actions)
-
-
 def test_training_on_workers_equals_serial_and_resumes_after_a_dead_worker(tmp_path) -> None:
     """Stage 2's loop (`train`, unchanged) on 2 workers ends bitwise where the serial run ends;
     a worker killed mid-run ends it with `EnvWorkerError`, and resuming from the checkpoint
@@ -315,7 +300,16 @@ def test_training_on_workers_equals_serial_and_resumes_after_a_dead_worker(tmp_p
         def killing(n, s):
             env = mini_parallel(n, s, 2)
             made.append(env)
-            return _KillWorkerAfter(env, 90) if len(made) == 1 else env  # 270 of 360 steps
+            if len(made) == 1:  # the training env: worker 1 dies at env step 270 of 360
+                step, calls = env.step, itertools.count()
+
+                def step_then_kill(actions):
+                    if next(calls) == 90:
+                        os.kill(env.pids[1], signal.SIGKILL)
+                    return step(actions)
+
+                env.step = step_then_kill
+            return env
 
         with pytest.raises(EnvWorkerError, match=r"env worker 1 of 2 \(env 2\) died"):
             train(cfg, model(), killing, tmp_path / "b", progress=False)
