@@ -63,8 +63,11 @@ _MINIKITCHEN_COMMON: dict[str, Any] = {
               "router_lr": 3e-4, "alpha_init": 0.1, "eval_every": 25_000,
               "checkpoint_every": 25_000, "num_envs": 16, "updates_per_step": 0.75},
     "distill": {"dc_threshold": 2},
-    # Every method's critic gets the same two layers.
-    "baselines": for_every_baseline_sac(critic_layers=2),
+    # Every method's critic gets the same two layers. SPiRL's KL weight 5e-3: at the authors'
+    # 5e-4 its Gaussian prior cannot match the posteriors on this data (docs/results/
+    # spirl-prior-fit.md, measured on validation states).
+    "baselines": {**for_every_baseline_sac(critic_layers=2),
+                  "spirl": {"kl_weight": 5e-3, "sac": {"critic_layers": 2}}},
 }
 
 PRESETS: dict[str, EnvPreset] = {

@@ -46,6 +46,7 @@ def test_baseline_sections_start_from_the_authors_values() -> None:
         sac = getattr(cfg.baselines, name).sac
         # the preset's choice for every method's critic size is applied; nothing else
         assert sac == SACSettings(critic_layers=2), name
+    assert cfg.baselines.spirl.kl_weight == 5e-3  # measured: docs/results/spirl-prior-fit.md
     # SkillTree's own tuned preset values stay SkillTree's
     assert (cfg.train.policy_lr, cfg.train.alpha_init) == (3e-3, 0.1)
     spirl = spirl_train_config(cfg.train, cfg.baselines.spirl, cfg.seed)
