@@ -28,13 +28,8 @@ from skilltree.envs.minikitchen import (
     MiniKitchenEnv,
     sample_start_observations,
 )
-from skilltree.envs.parallel import (
-    EnvMaker,
-    ParallelEnv,
-    PerEnvSeeding,
-    ResetSeeding,
-    StartObservationSeeding,
-)
+from skilltree.envs.parallel import EnvMaker, ParallelEnv
+from skilltree.envs.reset_seeding import PerEnvSeeding, ResetSeeding, StartObservationSeeding
 from skilltree.errors import SkillTreeError
 
 

@@ -14,9 +14,9 @@ probe env built in the parent, and the `spawn` or `forkserver` start methods onl
 of a parent that holds torch threads or MuJoCo state).
 
 Seeding is by env index, not by worker: the parent draws every reset's randomness for all N envs
-exactly as the serial env draws it (`ResetSeeding`: start observations for MiniKitchen, one seed
-per env for the MuJoCo families) and each worker applies its rows, so the same seeds give the
-same transitions with any number of workers.
+exactly as the serial env draws it (`skilltree.envs.reset_seeding`: start observations for
+MiniKitchen, one seed per env for the MuJoCo families) and each worker applies its rows, so the
+same seeds give the same transitions with any number of workers.
 
 A failure ends the run rather than hanging it: a worker that dies, raises, or sends no reply
 within `timeout_s` raises a one-line `EnvWorkerError` naming the worker, its env indices and the
@@ -34,12 +34,12 @@ import time
 import traceback
 import weakref
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
+from skilltree.envs.reset_seeding import Plan, ResetSeeding
 from skilltree.errors import EnvWorkerError
 
 EnvMaker = Callable[[int], Any]
@@ -47,102 +47,11 @@ EnvMaker = Callable[[int], Any]
 with `spawn` or `forkserver`, so it must pickle: a module-level class or a `functools.partial`
 of one."""
 
-Plan = dict[str, np.ndarray]
-"""One reset's randomness, every array (N, ...) in env order; each worker gets its rows."""
-
 MIRRORED = ("obs_dim", "act_dim", "subtasks", "tasks", "feature_names", "max_episode_steps")
 """Attributes of the serial env that `ParallelEnv` offers too (those the probe env has)."""
 
 STOP_GRACE_S = 5.0
 """How long workers get to close their envs before they are terminated."""
-
-
-class ResetSeeding(Protocol):
-    """How a family's serial batched env turns its reset generator into per-env randomness
-    (`plan_*`, in the parent, for all N envs) and how a worker applies its rows of a plan to its
-    own batched env (`apply_*`, writing the new observations of its rows into `obs`)."""
-
-    def plan_initial(self, rng: np.random.Generator, num_envs: int) -> Plan | None:
-        """What the serial constructor draws, applied as `reset_to_observations`; None: nothing."""
-        ...
-
-    def plan_reset(self, rng: np.random.Generator, mask: np.ndarray) -> Plan: ...
-
-    def plan_reset_to_observations(self, rng: np.random.Generator, obs: np.ndarray,
-                                   mask: np.ndarray) -> Plan: ...
-
-    def apply_reset(self, env: Any, plan: Plan, mask: np.ndarray, obs: np.ndarray) -> None: ...
-
-    def apply_reset_to_observations(self, env: Any, plan: Plan, mask: np.ndarray,
-                                    obs: np.ndarray) -> None: ...
-
-    def apply_set_state(self, env: Any, state: dict[str, np.ndarray], obs: np.ndarray) -> None:
-        ...
-
-
-@dataclass(frozen=True)
-class StartObservationSeeding:
-    """MiniKitchen's scheme (`BatchedMiniKitchen`): the constructor draws N start observations
-    from the reset generator, a reset draws one for each masked env in env order
-    (`sample(rng, k)` -> (k, D)), and every reset is a `reset_to_observations`."""
-
-    sample: Callable[[np.random.Generator, int], np.ndarray]
-
-    def plan_initial(self, rng: np.random.Generator, num_envs: int) -> Plan | None:
-        return {"obs": self.sample(rng, num_envs)}
-
-    def plan_reset(self, rng: np.random.Generator, mask: np.ndarray) -> Plan:
-        drawn = self.sample(rng, int(mask.sum()))
-        obs = np.zeros((len(mask), drawn.shape[1]), dtype=drawn.dtype)  # unmasked rows unused
-        obs[mask] = drawn
-        return {"obs": obs}
-
-    def plan_reset_to_observations(self, rng: np.random.Generator, obs: np.ndarray,
-                                   mask: np.ndarray) -> Plan:
-        return {"obs": obs}
-
-    def apply_reset(self, env: Any, plan: Plan, mask: np.ndarray, obs: np.ndarray) -> None:
-        obs[...] = env.reset_to_observations(plan["obs"], mask)
-
-    apply_reset_to_observations = apply_reset
-
-    def apply_set_state(self, env: Any, state: dict[str, np.ndarray], obs: np.ndarray) -> None:
-        env.set_state(state)
-        obs[...] = env.observations()
-
-
-@dataclass(frozen=True)
-class PerEnvSeeding:
-    """The MuJoCo families' scheme (`BatchedKitchenEnv`, `BatchedTaskEnv`): every `reset` and
-    `reset_to_observations` draws one seed per env, ``rng.integers(0, 2**31, N)``, masked or
-    not, and env i's Gymnasium env (the batched env's ``envs[i]``) is reset with seed i; the
-    constructor draws nothing and observations start at zero. A worker drives its batched env's
-    ``envs`` row by row, as that env's own methods do."""
-
-    def plan_initial(self, rng: np.random.Generator, num_envs: int) -> Plan | None:
-        return None
-
-    def plan_reset(self, rng: np.random.Generator, mask: np.ndarray) -> Plan:
-        return {"seeds": rng.integers(0, 2**31, len(mask))}
-
-    def plan_reset_to_observations(self, rng: np.random.Generator, obs: np.ndarray,
-                                   mask: np.ndarray) -> Plan:
-        return {"obs": np.asarray(obs, dtype=np.float32),
-                "seeds": rng.integers(0, 2**31, len(mask))}
-
-    def apply_reset(self, env: Any, plan: Plan, mask: np.ndarray, obs: np.ndarray) -> None:
-        for j in np.flatnonzero(mask):
-            obs[j] = env.envs[j].reset(seed=int(plan["seeds"][j]))[0]
-
-    def apply_reset_to_observations(self, env: Any, plan: Plan, mask: np.ndarray,
-                                    obs: np.ndarray) -> None:
-        for j in np.flatnonzero(mask):
-            obs[j] = env.envs[j].reset_to_observation(plan["obs"][j],
-                                                      seed=int(plan["seeds"][j]))
-
-    def apply_set_state(self, env: Any, state: dict[str, np.ndarray], obs: np.ndarray) -> None:
-        for j, single in enumerate(env.envs):
-            obs[j] = single.set_state({key: value[j] for key, value in state.items()})
 
 
 def env_slices(num_envs: int, workers: int) -> list[tuple[int, int]]:
