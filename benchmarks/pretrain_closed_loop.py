@@ -18,8 +18,7 @@ from typing import Any
 
 from skilltree.config import build_config
 from skilltree.config.pretrain import PretrainConfig
-from skilltree.envs.demonstrator import generate_play_episodes
-from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS
+from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS, generate_play_episodes
 from skilltree.io import write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.pretrain import FINAL_MODEL_NAME, closed_loop_check, pretrain

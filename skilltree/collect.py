@@ -22,7 +22,7 @@ from skilltree.config.collect import CollectConfig
 from skilltree.data.minari_layout import dataset_root
 from skilltree.data.minari_read import load_dataset
 from skilltree.data.minari_write import write_dataset
-from skilltree.envs.demonstrator import generate_play_episodes
+from skilltree.envs.minikitchen import generate_play_episodes
 from skilltree.errors import SkillTreeError
 from skilltree.progress import progress_bar
 

@@ -15,6 +15,7 @@ import skilltree.pretrain.loop as pt_loop
 from skilltree.checkpoint import CheckpointStore, CheckpointWarning
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
+from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS, generate_play_episodes
 from skilltree.errors import ArtifactError
 from skilltree.models.skill_model import SkillModel
 from skilltree.pretrain import PretrainConfig, closed_loop_check, pretrain
@@ -323,10 +324,7 @@ def test_default_minikitchen_run_uses_most_codes_and_reproduces_demos(tmp_path) 
     """The default Stage-1 run on 600 MiniKitchen play trajectories (minutes; the measured
     numbers are in docs/design.md, "Training machinery"). The bounds guard against
     regressions; they are not targets."""
-    demonstrator = pytest.importorskip("skilltree.envs.demonstrator")
-    from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS
-
-    train = demonstrator.generate_play_episodes(600, seed=0)
+    train = generate_play_episodes(600, seed=0)
     # One thread: thread contention on a shared machine costs more than it gains.
     summary = pretrain(
         PretrainConfig(num_threads=1),
@@ -338,6 +336,6 @@ def test_default_minikitchen_run_uses_most_codes_and_reproduces_demos(tmp_path) 
     )
     assert summary["val_codes_used"] >= 12
     model = SkillModel.load(tmp_path / "run" / "checkpoints" / "skill_model")
-    demos = demonstrator.generate_play_episodes(200, seed=1)
+    demos = generate_play_episodes(200, seed=1)
     report = closed_loop_check(model, demos, subtask_names=SUBTASKS)
     assert report["reproduction_rate"] >= 0.55, report

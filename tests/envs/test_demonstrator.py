@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from skilltree.envs import minikitchen as mk
-from skilltree.envs.demonstrator import (
+from skilltree.envs.minikitchen import (
     FORBIDDEN_SEQUENCES,
     PHASES,
     ExpertStyle,

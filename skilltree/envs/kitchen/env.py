@@ -5,19 +5,9 @@ ordered (MKBL: microwave, kettle, bottom burner, light switch; MLSH: microwave, 
 slide cabinet, hinge cabinet): +1 only for the next subtask in order, the episode ends when all are
 done or at 280 steps. This module wraps the MuJoCo simulation of FrankaKitchen-v1 into a Gymnasium
 env with that reward, a flat float32 observation with named features (or the paper's 60-dim D4RL
-layout), copies of every observation (FrankaKitchen's share memory between calls), and simulator
-faults (NaN state, MuJoCo instability warnings) turned into a truncated episode with
+layout, see `layout`), copies of every observation (FrankaKitchen's share memory between calls),
+and simulator faults (NaN state, MuJoCo instability warnings) turned into a truncated episode with
 `info["fault"]` instead of an exception in the middle of a long run.
-
-Also here: `observation_from_raw` converts FrankaKitchen-v1 observations (e.g. the Minari dataset
-`D4RL/kitchen/mixed-v2`) to the same layouts, `BatchedKitchenEnv` puts N envs behind the
-project's batched-env protocol, and `register_kitchen_envs` registers the Gymnasium ids.
-
-Completion uses FrankaKitchen's own rule, ||qpos[slice] - goal|| < 0.3 on the noise-free state.
-In practice: microwave angle below ~-0.45 rad, kettle moved ~0.15 m or more toward +y onto the
-back-left burner, burner knobs turned to -0.58..-1.18 / -0.62..-1.22 rad (a window: turned
-further, they fail again), light switch below ~-0.39, slide cabinet
-above 0.07 m, right hinge door above ~1.15 rad.
 """
 
 from __future__ import annotations
@@ -30,71 +20,20 @@ import gymnasium
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
-    BONUS_THRESH,
-    OBS_ELEMENT_GOALS,
-    OBS_ELEMENT_INDICES,
-)
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv as _RoboticsKitchen
 
-from skilltree.envs.tasks import (  # noqa: F401 (MKBL, MLSH re-exported)
-    KITCHEN_SUBTASKS,
-    MKBL,
-    MLSH,
-    OrderedTaskTracker,
-    subtask_indices,
+from skilltree.envs.kitchen.layout import (
+    D4RL_FEATURES,
+    NAMED_FEATURES,
+    OBS_LAYOUTS,
+    SUBTASKS,
+    feature_bounds,
+    goal_vector,
+    subtask_conditions,
 )
+from skilltree.envs.tasks import OrderedTaskTracker
 
 logger = logging.getLogger(__name__)
-
-SUBTASKS: tuple[str, ...] = KITCHEN_SUBTASKS
-
-QPOS_INDICES: dict[str, np.ndarray] = {name: OBS_ELEMENT_INDICES[name] for name in SUBTASKS}
-"""Indices into the 30-dim MuJoCo qpos that each subtask's completion rule reads."""
-GOALS: dict[str, np.ndarray] = {name: OBS_ELEMENT_GOALS[name] for name in SUBTASKS}
-"""FrankaKitchen's goal value of each subtask's qpos slice."""
-COMPLETION_THRESHOLD: float = float(BONUS_THRESH)
-
-ROBOT_QPOS_NAMES: tuple[str, ...] = (
-    *(f"joint{i}" for i in range(1, 8)),
-    "finger_left",
-    "finger_right",
-)
-ROBOT_QVEL_NAMES: tuple[str, ...] = tuple(f"{n}_vel" for n in ROBOT_QPOS_NAMES)
-OBJECT_QPOS_NAMES: tuple[str, ...] = (
-    "bottom_right_knob_angle",
-    "bottom_right_flame",
-    "bottom_burner_angle",
-    "bottom_burner_flame",
-    "top_right_knob_angle",
-    "top_right_flame",
-    "top_burner_angle",
-    "top_burner_flame",
-    "light_switch_angle",
-    "light_block",
-    "slide_cabinet_pos",
-    "left_hinge_angle",
-    "hinge_cabinet_angle",
-    "microwave_angle",
-    "kettle_x",
-    "kettle_y",
-    "kettle_z",
-    "kettle_qw",
-    "kettle_qx",
-    "kettle_qy",
-    "kettle_qz",
-)
-"""Object joints in qpos order 9..29 (the 'bottom burner' task turns the bottom-left knob,
-'top burner' the top-left one, 'hinge cabinet' opens the right door)."""
-NAMED_FEATURES: tuple[str, ...] = (*ROBOT_QPOS_NAMES, *ROBOT_QVEL_NAMES, *OBJECT_QPOS_NAMES)
-"""`obs_layout="named"`: robot joint positions, robot joint velocities, object states (39)."""
-D4RL_FEATURES: tuple[str, ...] = (
-    *ROBOT_QPOS_NAMES,
-    *OBJECT_QPOS_NAMES,
-    *(f"goal_{n}" for n in (*ROBOT_QPOS_NAMES, *OBJECT_QPOS_NAMES)),
-)
-"""`obs_layout="d4rl"`: the paper's 60 dims, 9 robot qpos + 21 object qpos + 30 goal values."""
-OBS_LAYOUTS: tuple[str, ...] = ("named", "d4rl")
 
 _UNSTABLE = {
     "BADQPOS": mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -102,41 +41,6 @@ _UNSTABLE = {
     "BADQACC": mujoco.mjtWarning.mjWARN_BADQACC,
 }
 """MuJoCo warnings that mean the state blew up (MuJoCo then silently resets the data)."""
-
-
-def subtask_conditions(qpos: np.ndarray) -> np.ndarray:
-    """(7,) bool in SUBTASKS order: does each subtask's completion rule hold for this qpos?"""
-    return np.array(
-        [np.linalg.norm(qpos[QPOS_INDICES[n]] - GOALS[n]) < COMPLETION_THRESHOLD for n in SUBTASKS]
-    )
-
-
-def goal_vector(tasks: Sequence[str]) -> np.ndarray:
-    """D4RL's 30 goal values: each task's goal at its qpos indices, zero elsewhere."""
-    goal = np.zeros(30)
-    subtask_indices(SUBTASKS, tasks)  # validates the names
-    for t in tasks:
-        goal[QPOS_INDICES[t]] = GOALS[t]
-    return goal
-
-
-def observation_from_raw(
-    raw: np.ndarray, obs_layout: str = "named", tasks: Sequence[str] = ()
-) -> np.ndarray:
-    """Convert FrankaKitchen-v1 59-dim observations (..., 59) to this module's layout (float32).
-
-    Works on one observation or a batch, e.g. the `observation` key of the Minari dataset
-    `D4RL/kitchen/mixed-v2`, so human data and generated data share one feature layout.
-    """
-    raw = np.asarray(raw, dtype=np.float64)
-    if raw.shape[-1] != 59:
-        raise ValueError(f"expected FrankaKitchen observations with 59 values, got {raw.shape}")
-    if obs_layout == "named":
-        return np.asarray(raw[..., :39], dtype=np.float32).copy()
-    if obs_layout == "d4rl":
-        goal = np.broadcast_to(goal_vector(tasks), (*raw.shape[:-1], 30))
-        return np.concatenate([raw[..., :9], raw[..., 18:39], goal], axis=-1).astype(np.float32)
-    raise ValueError(f"unknown obs_layout '{obs_layout}'; valid: {', '.join(OBS_LAYOUTS)}")
 
 
 class FrankaKitchenEnv(gymnasium.Env):
@@ -180,7 +84,7 @@ class FrankaKitchenEnv(gymnasium.Env):
         )
         self._goal = goal_vector(self.tasks)
         dim = len(self.feature_names)
-        low, high = _feature_bounds(self.model, obs_layout)
+        low, high = feature_bounds(self.model, obs_layout)
         self.observation_space = spaces.Box(low, high, shape=(dim,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(9,), dtype=np.float32)
         self._elapsed = 0
@@ -381,123 +285,6 @@ class FrankaKitchenEnv(gymnasium.Env):
         if self._fault is not None:
             info["fault"] = self._fault
         return info
-
-
-class BatchedKitchenEnv:
-    """N FrankaKitchenEnv copies behind the project's batched-env protocol (as
-    `BatchedMiniKitchen`): `reset(seed, mask)`, `step(actions)` with array infos, no auto-reset,
-    `reset_to_observations(obs)`, `get_state() / set_state(state)`.
-
-    MuJoCo steps one simulation at a time, so this is a loop, not a vectorised core.
-    """
-
-    def __init__(
-        self,
-        num_envs: int,
-        tasks: Sequence[str] = MKBL,
-        max_episode_steps: int = 280,
-        seed: int | None = None,
-        obs_layout: str = "named",
-    ):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.envs = [
-            FrankaKitchenEnv(tasks, obs_layout=obs_layout, max_episode_steps=max_episode_steps)
-            for _ in range(num_envs)
-        ]
-        self.num_envs = int(num_envs)
-        self.tasks = self.envs[0].tasks
-        self.subtasks = SUBTASKS
-        self.feature_names = self.envs[0].feature_names
-        self.obs_dim = len(self.feature_names)
-        self.act_dim = 9
-        self._rng = np.random.default_rng(seed)
-        self._obs = np.zeros((num_envs, self.obs_dim), dtype=np.float32)
-
-    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> np.ndarray:
-        """Reset all envs (or those where `mask` is True); per-env seeds come from `seed`."""
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        seeds = self._rng.integers(0, 2**31, self.num_envs)
-        rows = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
-        for i in np.flatnonzero(rows):
-            self._obs[i] = self.envs[i].reset(seed=int(seeds[i]))[0]
-        return self._obs.copy()
-
-    def reset_to_observations(self, obs: np.ndarray) -> np.ndarray:
-        """Start every env from the state its row of `obs` describes (see
-        `FrankaKitchenEnv.reset_to_observation`), the noise seeded from this batch's seed."""
-        obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape != (self.num_envs, self.obs_dim):
-            raise ValueError(
-                f"expected observations ({self.num_envs}, {self.obs_dim}), got {obs.shape}"
-            )
-        seeds = self._rng.integers(0, 2**31, self.num_envs)  # observation noise, reproducibly
-        for i, env in enumerate(self.envs):
-            self._obs[i] = env.reset_to_observation(obs[i], seed=int(seeds[i]))
-        return self._obs.copy()
-
-    def step(self, actions: np.ndarray):
-        actions = np.asarray(actions, dtype=np.float32)
-        n = self.num_envs
-        reward = np.zeros(n, np.float32)
-        terminated = np.zeros(n, bool)
-        truncated = np.zeros(n, bool)
-        done = np.zeros((n, len(SUBTASKS)), bool)
-        in_order = np.zeros((n, len(SUBTASKS)), bool)
-        completed = np.zeros(n, np.int64)
-        elapsed = np.zeros(n, np.int64)
-        fault = np.zeros(n, bool)
-        for i, env in enumerate(self.envs):
-            self._obs[i], reward[i], terminated[i], truncated[i], info = env.step(actions[i])
-            done[i] = [info["subtask_done"][name] for name in SUBTASKS]
-            in_order[i] = [name in info["tasks_completed"] for name in SUBTASKS]
-            completed[i] = info["num_completed"]
-            elapsed[i] = info["elapsed"]
-            fault[i] = "fault" in info
-        info_arrays = {
-            "num_completed": completed,
-            "subtask_done": done,
-            "completed_in_order": in_order,
-            "elapsed": elapsed,
-            "fault": fault,
-        }
-        return self._obs.copy(), reward, terminated, truncated, info_arrays
-
-    def get_state(self) -> dict[str, np.ndarray]:
-        states = [env.get_state() for env in self.envs]
-        return {key: np.stack([st[key] for st in states]) for key in states[0]}
-
-    def set_state(self, state: dict[str, np.ndarray]) -> None:
-        for i, env in enumerate(self.envs):
-            self._obs[i] = env.set_state({key: value[i] for key, value in state.items()})
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-
-def _feature_bounds(model: mujoco.MjModel, obs_layout: str) -> tuple[np.ndarray, np.ndarray]:
-    """Loose physical bounds: joint ranges widened by 0.1 (limits are soft and observations are
-    noisy), +-100 for velocities, +-5 m for the kettle position, +-1.5 for its quaternion and
-    +-2 for the constant goal values."""
-    lo_q = np.empty(30)
-    hi_q = np.empty(30)
-    for j in range(model.njnt):
-        adr = int(model.jnt_qposadr[j])
-        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
-            lo_q[adr : adr + 3], hi_q[adr : adr + 3] = -5.0, 5.0
-            lo_q[adr + 3 : adr + 7], hi_q[adr + 3 : adr + 7] = -1.5, 1.5
-        else:
-            lo_q[adr], hi_q[adr] = model.jnt_range[j, 0] - 0.1, model.jnt_range[j, 1] + 0.1
-    vel = np.full(9, 100.0)
-    if obs_layout == "named":
-        low = np.concatenate([lo_q[:9], -vel, lo_q[9:]])
-        high = np.concatenate([hi_q[:9], vel, hi_q[9:]])
-    else:
-        low = np.concatenate([lo_q, np.full(30, -2.0)])
-        high = np.concatenate([hi_q, np.full(30, 2.0)])
-    return low.astype(np.float32), high.astype(np.float32)
 
 
 def register_kitchen_envs() -> None:
