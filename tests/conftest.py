@@ -1,8 +1,58 @@
-"""Fixtures shared by every test directory."""
+"""Fixtures shared by every test directory, and the grouping of tests for pytest-xdist."""
 
 from __future__ import annotations
 
+import inspect
+from pathlib import Path
+
 import pytest
+import torch
+
+TESTS = Path(__file__).resolve().parent
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """One torch intra-op thread per test process, as every pipeline stage runs
+    (`torch_threads(1)` in `run_stage`): the suite's two xdist workers already fill two cores,
+    and more threads on small tensors only wait on each other."""
+    torch.set_num_threads(1)
+
+
+def _shared_fixture_group(item: pytest.Item) -> str | None:
+    """The xdist group of a test that uses one of this suite's session- or module-scoped
+    fixtures: the session fixture's name, else its module; None for a test that uses neither."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    session, module = [], False
+    for name, defs in info.name2fixturedefs.items():
+        fixture = defs[-1]
+        if fixture.scope not in ("session", "package", "module"):
+            continue
+        try:
+            source = Path(inspect.getfile(fixture.func)).resolve()
+        except TypeError:
+            continue
+        if not source.is_relative_to(TESTS):
+            continue  # pytest's own (tmp_path_factory, ...) and plugins'
+        if fixture.scope == "module":
+            module = True
+        else:
+            session.append(name)
+    if session:
+        return "+".join(sorted(session))
+    return item.nodeid.split("::")[0] if module else None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under `--dist loadgroup` (pyproject's addopts), the tests that share an expensive
+    fixture (`tiny_run`, a module's dataset or browser) run on one worker, so the fixture is
+    built once per suite rather than once per worker that happens to get one of them."""
+    for item in items:
+        if not any(item.iter_markers("xdist_group")):
+            group = _shared_fixture_group(item)
+            if group is not None:
+                item.add_marker(pytest.mark.xdist_group(group))
 
 
 class Killed(RuntimeError):

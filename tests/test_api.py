@@ -39,7 +39,8 @@ def test_act_equals_the_evaluated_policies_choices_on_the_states_they_visited(ru
             calls.append((obs.copy(), np.asarray(out).copy()))
             return out
 
-        env = make_env(cfg.preset, cfg.evaluate.num_envs, seed)
+        # The evaluation's own episodes, cut at 60 steps: the states are its first ones.
+        env = make_env(cfg.preset, cfg.evaluate.num_envs, seed, max_episode_steps=60)
         evaluate_policy(name, logged, env, model.decode, codebook, cfg.preset.tasks, 4, seed,
                         model.config.horizon)
         assert calls

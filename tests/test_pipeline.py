@@ -99,12 +99,14 @@ def test_dagger_rounds_zero_fits_only_the_papers_two_trees():
 
 
 def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
-    """An order no preset has, on the same data and seed: Stage 1 is copied, not retrained."""
+    """An order no preset has, on the same data and seed: Stage 1 is copied, not retrained.
+    The stages up to the evaluation run one by one (`run` adds only the figures)."""
     root, _, first = tiny_datasets
     tasks = "kettle,light switch,slide cabinet"
-    args = ["run", "--budget", "tiny", "--tasks", tasks, "--runs-root", str(root / "runs"),
+    args = ["--budget", "tiny", "--tasks", tasks, "--runs-root", str(root / "runs"),
             "--no-progress"]
-    assert main(args) == 0
+    for stage in ("collect", "pretrain", "train", "distill", "evaluate"):
+        assert main([stage, *args]) == 0, stage
     run = root / "runs" / "minikitchen-kettle+light_switch+slide_cabinet-seed0-tiny"
     marker = json.loads((run / "pretrain.done.json").read_text())
     assert marker["reused_from"] == str(first)

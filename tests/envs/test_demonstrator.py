@@ -108,7 +108,8 @@ def play():
 
 def test_play_episodes_structure(play):
     assert len(play) == 40 and [e.id for e in play] == list(range(40))
-    for e in play:
+    orders = [completed_sequence(e) for e in play]  # recomputed by replaying the actions
+    for e, order in zip(play, orders, strict=True):
         t = e.length
         assert 1 <= t <= mk.MAX_EPISODE_STEPS
         assert e.observations.shape == (t + 1, mk.OBS_DIM) and e.observations.dtype == np.float32
@@ -117,14 +118,12 @@ def test_play_episodes_structure(play):
         assert e.truncations[-1] and not e.truncations[:-1].any()
         assert e.subtasks.shape == (t,) and e.subtasks.min() >= -1 and e.subtasks.max() <= 6
         assert e.extras["phase"].shape == (t,)
-        order = completed_sequence(e)  # recomputed by replaying the actions
         assert 2 <= len(order) <= 4
         assert order not in FORBIDDEN_SEQUENCES
         pursued = {mk.SUBTASKS[i] for i in e.subtasks if i >= 0}
         assert set(order) <= pursued  # no accidental completions in this sample
     # Variety: different lengths, orders and several distinct first subtasks.
-    orders = {completed_sequence(e) for e in play}
-    assert len(orders) > 20
+    assert len(set(orders)) > 20
     assert len({o[0] for o in orders}) >= 5
 
 

@@ -356,8 +356,14 @@ def test_episode_seeds_are_per_episode_and_attempt():
     assert episode_seed(7, 0) != episode_seed(8, 0)
 
 
-def test_play_episodes_record_labels_and_are_deterministic():
-    episodes = generate_kitchen_play_episodes(2, seed=11, workers=1)
+@pytest.fixture(scope="module")
+def serial_play():
+    """Two play episodes (seed 11) generated in this process."""
+    return generate_kitchen_play_episodes(2, seed=11, workers=1)
+
+
+def test_play_episodes_record_labels_and_are_deterministic(serial_play):
+    episodes = serial_play
     (first_again,) = generate_kitchen_play_episodes(1, seed=11, workers=1)
     np.testing.assert_array_equal(episodes[0].actions, first_again.actions)
     np.testing.assert_array_equal(episodes[0].observations, first_again.observations)
@@ -386,10 +392,9 @@ def test_play_episodes_record_labels_and_are_deterministic():
 
 
 @pytest.mark.slow
-def test_parallel_generation_equals_serial():
-    serial = generate_kitchen_play_episodes(2, seed=3, workers=1)
-    parallel = generate_kitchen_play_episodes(2, seed=3, workers=2)
-    for a, b in zip(serial, parallel, strict=True):
+def test_parallel_generation_equals_serial(serial_play):
+    parallel = generate_kitchen_play_episodes(2, seed=11, workers=2)
+    for a, b in zip(serial_play, parallel, strict=True):
         np.testing.assert_array_equal(a.actions, b.actions)
         np.testing.assert_array_equal(a.subtasks, b.subtasks)
         assert a.id == b.id

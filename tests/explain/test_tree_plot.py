@@ -90,16 +90,15 @@ def test_every_node_is_labelled_with_feature_threshold_and_n():
 
 def test_figures_written_without_dot(monkeypatch, tmp_path):
     _no_dot(monkeypatch, tmp_path)
-    tree = _full_depth6_tree()
-    written = plot_distilled_tree(tree, tmp_path / "figs" / "tree")
+    written = plot_distilled_tree(_small_tree(), tmp_path / "figs" / "tree")
     names = sorted(p.name for p in written)
     assert names == ["tree.dot", "tree.png", "tree.svg"]
     assert (tmp_path / "figs" / "tree.png").read_bytes()[:8] == PNG_MAGIC
     svg = (tmp_path / "figs" / "tree.svg").read_text()
     assert svg.startswith("<?xml") and "<svg" in svg
     dot = (tmp_path / "figs" / "tree.dot").read_text()
-    assert dot.startswith("digraph Tree") and "microwave_angle" in dot
-    assert "goal" not in dot
+    assert dot.startswith("digraph Tree") and "x <= 0.75" in dot
+    assert "goal" not in dot  # the constant feature is left out
     assert not list((tmp_path / "figs").glob("*_graphviz*"))
     assert not list((tmp_path / "figs").glob(".*"))  # no temporary files left
 

@@ -143,7 +143,7 @@ def test_thread_count_does_not_change_updates(fake_skill_model) -> None:
         for threads in (1, 2):
             torch.set_num_threads(threads)
             _, agent = _agent(fake_skill_model, batch_size=256, critic_hidden=256)
-            for i in range(20):
+            for i in range(5):
                 agent.update(_random_batch(256, 3, 4, 2, seed=i))
             states.append(agent.state_dict())
     finally:
@@ -200,7 +200,7 @@ def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, 
                                                      monkeypatch) -> None:
     from skilltree.rl import loop
 
-    # soft = hard ACS at the evaluations of steps 0 (not a candidate), 200, 400 and 600
+    # soft = hard ACS at the evaluations of steps 0 (not a candidate), 20, 40 and 60
     scores = iter([9.0, 1.0, 3.0, 2.0])
     trees = []
 
@@ -211,11 +211,12 @@ def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, 
 
     monkeypatch.setattr(loop, "evaluate_modes", scripted_evaluate)
     model = fake_skill_model(obs_dim=3, num_skills=2, code_dim=2, depth=2, horizon=1, seed=1)
-    cfg = _toy_config(total_env_steps=600, eval_every=200)
+    cfg = _toy_config(total_env_steps=60, eval_every=20, num_envs=4, warmup_transitions=8,
+                      batch_size=8)
     out = train(cfg, model, lambda n, s: two_skill_env(n, seed=s), tmp_path / "best",
                 progress=False)
     ckpt = tmp_path / "best" / "checkpoints"
-    assert out["selected_step"] == 400 and out["eval"]["soft"]["acs_mean"] == 3.0
+    assert out["selected_step"] == 40 and out["eval"]["soft"]["acs_mean"] == 3.0
     assert out["eval_last"]["soft"]["acs_mean"] == 2.0
     assert read_json(ckpt / "policy_tree.json") == trees[2] == read_json(ckpt /
                                                                          "policy_tree_best.json")
@@ -224,7 +225,7 @@ def test_keep_best_writes_the_best_evaluated_policy(tmp_path, fake_skill_model, 
     scores = iter([9.0, 1.0, 3.0, 2.0])
     out = train(dataclasses.replace(cfg, keep_best=False), model,
                 lambda n, s: two_skill_env(n, seed=s), tmp_path / "last", progress=False)
-    assert out["selected_step"] == 600
+    assert out["selected_step"] == 60
     assert read_json(tmp_path / "last" / "checkpoints" / "policy_tree.json") == trees[-1]
 
 

@@ -394,13 +394,19 @@ def test_skilltree_tiny_sweep_end_to_end(tmp_path, monkeypatch):
     assert again["counts"]["skipped"] == 2 and again["table"] == report["table"]
 
 
+SMALLER = ("pretrain.num_skills=4", "pretrain.prior_depth=2", "train.total_env_steps=800",
+           "distill.episodes=4", "distill.dagger_episodes=2", "explain.label_windows=100",
+           "explain.max_path_states=1")
+"""The tiny budget cut further: what a cell reads from another does not depend on sizes."""
+
+
 def test_tiny_sweep_with_baselines_reuses_the_runs_it_shares(tmp_path, monkeypatch):
     """SkillTree and the four baselines in one (env, seed) run, as `skilltree baseline` lays
     them out: VQ-SPiRL reads SkillTree's skills and CART the SPiRL cell's agent (no own copy)."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
     sweep = SweepConfig(name="bl", methods=("cart", "vq-spirl", "skilltree", "spirl", "bc-sac"),
                         seeds=(0,), budget="tiny", runs_root=tmp_path / "runs", workers=2,
-                        progress=False)
+                        progress=False, overrides=SMALLER)
     report = run_sweep(sweep)
     assert report["counts"]["done"] == 5, report["cells"]
     run = tmp_path / "runs" / "bl" / "minikitchen-mkbl"
