@@ -5,7 +5,7 @@ does (`skills`), how well they do on any task of the family (`evaluate`), and wh
 evaluation measured (`results`). Nothing here writes to the run directory.
 
     run = skilltree.load("runs/minikitchen-mkbl-seed0")
-    run.act(obs, policy="dc+d")          # the distilled DC+D tree's skill for each state
+    run.act(obs, policy="dc+d")          # the paper's distilled DC+D tree's skill per state
     run.explain(obs).text                # its root-to-leaf tests, in words
     run.evaluate(episodes=20, tasks=("kettle", "light switch"))
 """
@@ -29,7 +29,7 @@ from skilltree.explain.paths import DecisionStep, decision_path_text, decision_s
 from skilltree.io import read_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
-from skilltree.pipeline.artifacts import distilled, policy, skill_model, variants
+from skilltree.pipeline.artifacts import policy, row_name, skill_model, stored_trees
 from skilltree.pipeline.stages import evaluate_run, run_policies
 from skilltree.rl.rollout import Selector
 from skilltree.runs import RunDir
@@ -41,10 +41,13 @@ POLICIES: dict[str, str] = {
     "hard": "SkillTree (hard)",
     "d": "SkillTree D",
     "dc+d": "SkillTree DC+D",
+    "d-best": "SkillTree D (ours: best criterion)",
+    "dc+d-best": "SkillTree DC+D (ours: best criterion, threshold fallback)",
     "dc+d+dagger": "SkillTree DC+D+DAgger",
 }
 """`act`/`explain` policy names -> the row names of the run's results table. `soft` samples from
-the soft tree's mixture, `greedy` takes its most likely skill, `hard` routes to one leaf."""
+the soft tree's mixture, `greedy` takes its most likely skill, `hard` routes to one leaf; `d` and
+`dc+d` are the paper's distilled trees, `d-best`, `dc+d-best` and `dc+d+dagger` ours."""
 
 
 @dataclass(frozen=True)
@@ -150,15 +153,22 @@ class Run:
         return self._policy[0]
 
     @functools.cached_property
+    def _stored_trees(self) -> dict[str, Any]:
+        return {row_name(t.name): t for t in stored_trees(self.run_dir)[0]}
+
+    @functools.cached_property
     def distilled(self) -> dict[str, DistilledTree]:
-        """Stage 3's CARTs by variant name ('D', 'DC+D', 'DC+D+DAgger')."""
-        return distilled(self.config, self.run_dir)
+        """Stage 3's fitted CARTs by name ('D', 'DC+D', 'DC+D (ours: ...)', 'DC+D+DAgger');
+        a tree Stage 3 could not fit (see `results`) is absent."""
+        return {t.name: t.tree for t in self._stored_trees.values() if t.tree is not None}
 
     def _tree_of(self, policy_name: str) -> DistilledTree:
-        for name, _ in variants(self.config):
-            if policy_name == name.lower():
-                return self.distilled[name]
-        raise SkillTreeError(f"policy {policy_name!r} is not a distilled tree of this run")
+        stored = self._stored_trees.get(POLICIES.get(policy_name, ""))
+        if stored is None:
+            raise SkillTreeError(f"policy {policy_name!r} is not a distilled tree of this run")
+        if stored.tree is None:
+            raise SkillTreeError(f"this run has no {stored.name} tree: {stored.unavailable}")
+        return stored.tree
 
     def _selector(self, policy_name: str, seed: int) -> Selector:
         if policy_name not in POLICIES:
@@ -167,7 +177,9 @@ class Run:
         rows = run_policies(self.config, self.skill_model, tree, codebook, self.distilled, seed)
         by_name = {name: select for name, select, _, _ in rows}
         if POLICIES[policy_name] not in by_name:
-            raise SkillTreeError(f"this run has no {POLICIES[policy_name]!r} policy")
+            stored = self._stored_trees.get(POLICIES[policy_name])
+            why = "" if stored is None or stored.tree is not None else f": {stored.unavailable}"
+            raise SkillTreeError(f"this run has no {POLICIES[policy_name]!r} policy{why}")
         return by_name[POLICIES[policy_name]]
 
     def _states(self, obs: Any) -> tuple[np.ndarray, bool]:

@@ -39,7 +39,8 @@ COMMANDS: dict[str, str] = {
     "collect": "Generate the task-agnostic play dataset with the scripted demonstrator (Minari).",
     "pretrain": "Stage 1: learn K discrete skills (VQ-VAE, closed-loop decoder), the tree prior.",
     "train": "Stage 2: train the soft-tree policy by discrete SAC with a KL to the skill prior.",
-    "distill": "Stage 3: distil the policy into CARTs (D, DC+D, DC+D+DAgger), measure fidelity.",
+    "distill": "Stage 3: distil the policy into CARTs (the paper's D and DC+D, ours, DC+D+DAgger, "
+               "the depth sweep), measure fidelity.",
     "evaluate": "Evaluate SkillTree and its CARTs like the paper's Table 1 (ACS, success, leaves).",
     "explain": "Draw the tree, the skill x subtask matrix, a skill timeline and decision paths.",
     "run": "The whole pipeline: collect -> pretrain -> train -> distill -> evaluate -> explain.",

@@ -15,8 +15,11 @@ from skilltree.io import load_tensors
 from skilltree.pipeline.stages import run_policies
 
 DETERMINISTIC = {"greedy": "SkillTree (greedy)", "hard": "SkillTree (hard)",
-                 "d": "SkillTree D", "dc+d": "SkillTree DC+D",
+                 "d": "SkillTree D", "d-best": "SkillTree D (ours: best criterion)",
+                 "dc+d-best": "SkillTree DC+D (ours: best criterion, threshold fallback)",
                  "dc+d+dagger": "SkillTree DC+D+DAgger"}
+"""The tiny run's deterministic policies; its paper DC+D is n/a (no roll-out completes more
+than 2 subtasks), which `test_an_unavailable_tree_says_why` checks."""
 
 
 @pytest.fixture(scope="module")
@@ -51,12 +54,12 @@ def test_act_equals_the_evaluated_policies_choices_on_the_states_they_visited(ru
 def test_explain_follows_sklearns_decision_path(run) -> None:
     states = load_tensors(run.path / "checkpoints" / "distill_rollouts.safetensors",
                           as_numpy=True)["states"][:25]
-    tree = run.distilled["DC+D"]
+    tree = run.distilled["DC+D+DAgger"]
     for s in states:
-        exp = run.explain(s, policy="dc+d")
+        exp = run.explain(s, policy="dc+d+dagger")
         visited = set(tree.decision_path(s.reshape(1, -1)).indices.tolist())
         assert {step.node for step in exp.steps} | {exp.leaf} == visited
-        assert exp.skill == run.act(s, policy="dc+d")
+        assert exp.skill == run.act(s, policy="dc+d+dagger")
         assert len(exp.text) == len(exp.steps) + 1 and f"leaf {exp.leaf}" in exp.text[-1]
     soft = run.explain(states[0], policy="hard")
     assert soft.steps == [] and soft.soft_path is not None
@@ -71,7 +74,7 @@ def test_skills_and_results_read_the_run(run) -> None:
     stored = json.loads((run.path / "results.json").read_text())
     results = run.results
     assert [r.name for r in results.rows] == [r["name"] for r in stored["rows"]]
-    assert results.row("dc+d").acs_mean == stored["rows"][-2]["acs_mean"]
+    assert results.row("dc+d-best").acs_mean == stored["rows"][-2]["acs_mean"]
     frame = results.to_frame()
     assert list(frame.index) == [r["name"] for r in stored["rows"]]
 
@@ -91,3 +94,16 @@ def test_bad_calls_fail_with_one_line(run, tmp_path) -> None:
         run.act(np.zeros(5))
     with pytest.raises(SkillTreeError, match="unknown policy"):
         run.act(np.zeros(run.skill_model.config.obs_dim), policy="best")
+
+
+def test_an_unavailable_tree_says_why(run) -> None:
+    """The paper's DC+D of the tiny run was not fitted: the API names the reason, never
+    another tree."""
+    assert "DC+D" not in run.distilled and "D" in run.distilled
+    row = run.results.row("dc+d")
+    assert row.acs_mean is None and "not lowered" in row.unavailable
+    state = np.zeros(run.skill_model.config.obs_dim)
+    with pytest.raises(SkillTreeError, match="no DC\\+D tree: 0 of 8 roll-outs"):
+        run.explain(state, policy="dc+d")
+    with pytest.raises(SkillTreeError, match="not lowered"):
+        run.act(state, policy="dc+d")

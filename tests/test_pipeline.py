@@ -14,10 +14,11 @@ EXPECTED = [
     "results.json", "results.md", "explain.json",
     "checkpoints/skill_model.safetensors", "checkpoints/skill_model.json",
     "checkpoints/policy_tree.json", "checkpoints/policy_codebook.safetensors",
-    "checkpoints/distilled_D.json", "checkpoints/distilled_DCD.json",
-    "checkpoints/distilled_DCD_dagger.json", "figures/tree_distilled_DCD_dagger.png",
-    "figures/tree_distilled_DCD.png", "figures/tree_distilled_DCD.svg",
-    "figures/tree_distilled_DCD.txt", "figures/skill_subtask_matrix.png",
+    "checkpoints/distilled_D.json", "checkpoints/distilled_D_best.json",
+    "checkpoints/distilled_DCD_best.json", "checkpoints/distilled_DCD_dagger.json",
+    "figures/tree_distilled_DCD_dagger.png", "figures/tree_distilled_DCD_best.png",
+    "figures/tree_distilled_DCD_best.svg", "figures/tree_distilled_DCD_best.txt",
+    "figures/tree_distilled_D.png", "figures/skill_subtask_matrix.png",
     "figures/skill_timeline.png", "figures/decision_paths.txt", "report.html",
 ]
 
@@ -34,10 +35,14 @@ def test_results_table_is_well_formed(tiny_run):
     results = json.loads((run / "results.json").read_text())
     names = [r["name"] for r in results["rows"]]
     assert names[1:4] == ["SkillTree", "SkillTree (greedy)", "SkillTree (hard)"]
-    assert names[-3:] == ["SkillTree D", "SkillTree DC+D", "SkillTree DC+D+DAgger"]
+    assert names[4:] == ["SkillTree D", "SkillTree DC+D", "SkillTree D (ours: best criterion)",
+                         "SkillTree DC+D (ours: best criterion, threshold fallback)",
+                         "SkillTree DC+D+DAgger"]
     for row in results["rows"]:
+        if row["name"] == "SkillTree DC+D":
+            continue  # n/a here: test_the_papers_dcd_is_na_with_its_reason_and_ours_falls_back
         assert 0.0 <= row["acs_mean"] <= 4.0 and row["acs_std"] >= 0.0
-        assert row["episodes"] == 4
+        assert row["episodes"] == 4 and row["unavailable"] is None
         assert set(row["success"]) == set(results["tasks"])
         assert set(row["out_of_order"]) == set(results["tasks"])
     table = (run / "results.md").read_text().splitlines()
@@ -45,18 +50,20 @@ def test_results_table_is_well_formed(tiny_run):
     assert header.count("|") == len(results["tasks"]) + 6
     assert "Out of order" in header
     body = [line for line in table if line.startswith("| SkillTree")]
-    assert len(body) == 6 and all(line.count("|") == header.count("|") for line in body)
+    assert len(body) == 8 and all(line.count("|") == header.count("|") for line in body)
     assert "±" in body[0]
 
 
 def test_distill_report_has_the_dagger_rounds_and_the_timeline_explains_that_tree(tiny_run):
     _, _, run = tiny_run
     distill = json.loads((run / "distill.json").read_text())["variants"]
-    assert "dagger" not in distill["DC+D"]
+    ours = distill["DC+D (ours: best criterion, threshold fallback)"]
+    assert "dagger" not in ours
     rounds = distill["DC+D+DAgger"]["dagger"]
-    # The tiny budget's one round, then the selection roll-out of its refit.
+    # The tiny budget's one round, then the selection roll-out of its refit; DAgger starts
+    # from our DC+D.
     assert [r["round"] for r in rounds] == [1, 2]
-    assert rounds[0]["acting_tree_leaves"] == distill["DC+D"]["n_leaves"]
+    assert rounds[0]["acting_tree_leaves"] == ours["n_leaves"]
     assert rounds[0]["states_added"] > 0 and rounds[1]["states_added"] == 0
     kept = distill["DC+D+DAgger"]["dagger_selected_round"]
     assert kept == (1 if rounds[1]["acting_tree_acs"] >= rounds[0]["acting_tree_acs"] else 0)
@@ -91,11 +98,13 @@ def test_stage_refuses_missing_input(tmp_path):
         run_train(cfg)
 
 
-def test_dagger_rounds_zero_fits_only_the_papers_two_trees():
+def test_dagger_rounds_zero_fits_no_dagger_tree():
     cfg = build_config("minikitchen-mkbl", "tiny")
-    assert [name for name, _ in variants(cfg)] == ["D", "DC+D", "DC+D+DAgger"]
-    paper = apply_overrides(cfg, {"distill": {"dagger_rounds": 0}})
-    assert [name for name, _ in variants(paper)] == ["D", "DC+D"]
+    names = ["D", "DC+D", "D (ours: best criterion)",
+             "DC+D (ours: best criterion, threshold fallback)"]
+    assert [name for name, _ in variants(cfg)] == [*names, "DC+D+DAgger"]
+    no_dagger = apply_overrides(cfg, {"distill": {"dagger_rounds": 0}})
+    assert [name for name, _ in variants(no_dagger)] == names
 
 
 def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):

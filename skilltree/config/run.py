@@ -76,7 +76,8 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     """Stage 2: train the soft-decision-tree policy by discrete SAC with the skill prior."""
     distill: DistillConfig = field(default_factory=DistillConfig)
-    """Stage 3: distil the policy into a CART (D, DC+D and DC+D+DAgger)."""
+    """Stage 3: distil the policy into CARTs (the paper's D and DC+D, ours, DC+D+DAgger, and
+    the paper's DC+D at smaller depths)."""
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     """Evaluate every policy like the paper's Table 1."""
     explain: ExplainConfig = field(default_factory=ExplainConfig)
@@ -384,7 +385,7 @@ def config_problems(cfg: Config) -> list[str]:
     if dc is not None and not 0 <= dc <= n_tasks:
         problems.append(f"distill.dc_threshold must be in 0..{n_tasks}, the task's subtask "
                         f"count ({cfg.preset.name}; roll-outs that completed MORE than it are "
-                        f"kept, lowered while too few do), or None, got {dc}")
+                        f"kept), or None, got {dc}")
     return problems
 
 

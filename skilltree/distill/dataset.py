@@ -183,9 +183,7 @@ class HighLevelDataset:
         if not 0.0 <= heldout_fraction < 1.0:
             raise SkillTreeError(f"heldout_fraction must be in [0, 1), got {heldout_fraction}")
         t = self.n_trajectories
-        n_held = int(round(heldout_fraction * t))
-        if heldout_fraction > 0:
-            n_held = max(n_held, 1)
+        n_held = heldout_count(t, heldout_fraction)
         if n_held >= t:
             raise DatasetError(
                 f"HighLevelDataset: {t} trajectory(ies) cannot be split into a training part and "
@@ -193,6 +191,22 @@ class HighLevelDataset:
             )
         order = rng.permutation(t)
         return self.select_trajectories(order[n_held:]), self.select_trajectories(order[:n_held])
+
+
+def heldout_count(n_trajectories: int, heldout_fraction: float) -> int:
+    """How many of `n_trajectories` `split_by_trajectory` holds out: round(fraction * T), at
+    least one when the fraction is positive."""
+    n_held = int(round(heldout_fraction * n_trajectories))
+    return max(n_held, 1) if heldout_fraction > 0 else n_held
+
+
+def min_trajectories_to_split(heldout_fraction: float) -> int:
+    """The fewest trajectories `split_by_trajectory(heldout_fraction)` can split, keeping at
+    least one for training: what a fit needs after data cleaning."""
+    t = 1
+    while heldout_count(t, heldout_fraction) >= t:
+        t += 1
+    return t
 
 
 def dc_filter(data: HighLevelDataset, threshold: int | None) -> HighLevelDataset:

@@ -7,6 +7,7 @@ by setting the Cython `Tree` state from those arrays, so no artifact is ever unp
 from __future__ import annotations
 
 import inspect
+import json
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -113,6 +114,19 @@ class DistilledTree:
     def apply(self, states: np.ndarray) -> np.ndarray:
         """Leaf node id reached by each full state."""
         return self.estimator.apply(self.used_inputs(states), check_input=False)
+
+    def decision_signature(self) -> str:
+        """Everything that decides the tree's predictions, as one string: two trees with equal
+        signatures pick the same skill in every state, whatever their criterion or training
+        counts, so one evaluation serves both."""
+        tree = self.estimator.tree_
+        picked = np.asarray(self.estimator.classes_)[np.argmax(tree.value[:, 0, :], axis=1)]
+        return json.dumps({
+            "feature_names": self.feature_names, "used_columns": self.used_columns.tolist(),
+            "children_left": tree.children_left.tolist(),
+            "children_right": tree.children_right.tolist(), "feature": tree.feature.tolist(),
+            "threshold": tree.threshold.tolist(), "picked": picked.tolist(),
+        })
 
     # -- persistence ----------------------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:

@@ -4,7 +4,7 @@ Data flow of a run: play dataset -> skill model (`pretrain`) -> tree policy (`tr
 distilled CARTs (`distill`) -> results.json (`evaluate`) -> figures (`explain`).
 """
 
-from skilltree.pipeline.artifacts import DAGGER_VARIANT, VARIANTS, variants
+from skilltree.pipeline.artifacts import variants
 from skilltree.pipeline.rollouts import rollout_high_level
 from skilltree.pipeline.run import STAGES, run_all, run_stage
 from skilltree.pipeline.stages import (
@@ -17,6 +17,6 @@ from skilltree.pipeline.stages import (
     run_train,
 )
 
-__all__ = ["DAGGER_VARIANT", "STAGES", "VARIANTS", "evaluate_run", "rollout_high_level",
+__all__ = ["STAGES", "evaluate_run", "rollout_high_level",
            "run_all", "run_collect", "run_distill", "run_evaluate", "run_explain",
            "run_pretrain", "run_stage", "run_train", "variants"]

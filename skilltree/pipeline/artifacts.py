@@ -5,30 +5,51 @@ from __future__ import annotations
 
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from skilltree.config import Config
-from skilltree.distill import DistilledTree
-from skilltree.io import atomic_path, write_json
+from skilltree.distill import DAGGER, DistilledTree, planned_trees
+from skilltree.errors import ArtifactError
+from skilltree.io import atomic_path, read_json, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pretrain import FINAL_MODEL_NAME
 from skilltree.rl.sac import load_trained_policy, policy_paths
 from skilltree.runs import RunDir
 
-VARIANTS = (("D", "distilled_D"), ("DC+D", "distilled_DCD"))
-"""The paper's two distilled trees: all roll-outs (D), and only the successful ones (DC+D)."""
-DAGGER_VARIANT = ("DC+D+DAgger", "distilled_DCD_dagger")
-"""Beyond the paper: DC+D refitted on the states its own roll-outs visit (`distill.dagger_rounds`
-> 0), labelled by the policy."""
-
 
 def variants(cfg: Config) -> tuple[tuple[str, str], ...]:
-    """The distilled trees this configuration fits: (name, checkpoint slug), explained last."""
-    return VARIANTS + ((DAGGER_VARIANT,) if cfg.distill.dagger_rounds > 0 else ())
+    """The distilled trees of this configuration's results table: (name, checkpoint slug), in
+    table order (`skilltree.distill.planned_trees`); the depth sweep's trees are not among
+    them."""
+    return tuple((t.name, t.slug) for t in planned_trees(cfg.distill))
+
+
+def row_name(tree_name: str) -> str:
+    """The results row of a distilled tree: 'DC+D' -> 'SkillTree DC+D'."""
+    return f"SkillTree {tree_name}"
+
+
+@dataclass(frozen=True)
+class StoredTree:
+    """A distilled tree as Stage 3 left it: loaded, or None with the reason it was not fitted."""
+
+    name: str
+    tree: DistilledTree | None
+    report: dict[str, Any]
+    """Its distill.json entry (fidelity, sizes, `dc_threshold_used`, `unavailable`, ...)."""
+
+    @property
+    def unavailable(self) -> str | None:
+        return self.report.get("unavailable")
+
+
+_SLUGS = {DAGGER.name: DAGGER.slug, "D": "distilled_D", "DC+D": "distilled_DCD"}
+"""Checkpoints of the trees distill.json named before it recorded their paths."""
 
 
 def prepare(cfg: Config) -> RunDir:
@@ -57,8 +78,11 @@ def stage_artifacts(cfg: Config, run_dir: RunDir, stage: str) -> list[Path]:
     if stage == "train":
         return [*policy_paths(run_dir), run_dir.file("train.json")]
     if stage == "distill":
+        stored = read_json(run_dir.file("distill.json"))
+        entries = [*stored["variants"].values(), *stored.get("depth_sweep", [])]
         return [ck / "distill_rollouts.safetensors",
-                *(ck / f"{slug}.json" for _, slug in variants(cfg)), run_dir.file("distill.json")]
+                *(run_dir.path / e["checkpoint"] for e in entries if e.get("checkpoint")),
+                run_dir.file("distill.json")]
     if stage == "evaluate":
         return [run_dir.file("results.json"), run_dir.file("results.md")]
     if stage == "explain":
@@ -118,7 +142,25 @@ def policy(run_dir: RunDir) -> tuple[SoftDecisionTree, torch.Tensor]:
     return tree, codebook
 
 
-def distilled(cfg: Config, run_dir: RunDir) -> dict[str, DistilledTree]:
-    """Stage 3's distilled trees by variant name."""
-    return {name: DistilledTree.load(run_dir.checkpoints / f"{slug}.json")
-            for name, slug in variants(cfg)}
+def stored_trees(run_dir: RunDir) -> tuple[list[StoredTree], list[StoredTree]]:
+    """Stage 3's trees as distill.json lists them: the results table's (in table order), then
+    the depth sweep's (shallowest first; keyed `DC+D depth <d>`)."""
+    path = run_dir.file("distill.json")
+    stored = read_json(path)
+    if not isinstance(stored, dict) or not isinstance(stored.get("variants"), dict):
+        raise ArtifactError(f"{path}: no 'variants'; run `skilltree distill` again")
+
+    def load(name: str, entry: dict[str, Any]) -> StoredTree:
+        rel = entry.get("checkpoint", None if "unavailable" in entry else
+                        f"checkpoints/{_SLUGS.get(name, '')}.json")
+        tree = None if rel is None else DistilledTree.load(run_dir.path / rel)
+        return StoredTree(name, tree, entry)
+
+    table = [load(name, entry) for name, entry in stored["variants"].items()]
+    depths = [load(str(e["name"]), e) for e in stored.get("depth_sweep", [])]
+    return table, depths
+
+
+def distilled(run_dir: RunDir) -> dict[str, DistilledTree]:
+    """Stage 3's fitted trees of the results table by name (unavailable ones left out)."""
+    return {t.name: t.tree for t in stored_trees(run_dir)[0] if t.tree is not None}

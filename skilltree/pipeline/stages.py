@@ -9,7 +9,7 @@ fingerprint of the configuration it ran under.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -20,14 +20,17 @@ from skilltree import protocol
 from skilltree.collect import collect
 from skilltree.config import Config
 from skilltree.data.windows import split_by_trajectory
-from skilltree.distill import (
-    DistilledTree,
-    distill_with_dagger,
-    effective_dc_threshold,
-    fit_distilled_tree,
-)
+from skilltree.distill import PAPER_DCD, DistilledTree, FittedTree, fit_depth_sweep, fit_trees
 from skilltree.envs.factory import load_play_data, make_env
-from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
+from skilltree.errors import ArtifactError
+from skilltree.evaluate import (
+    WITHIN,
+    PolicyResult,
+    depth_sweep_table,
+    evaluate_policy,
+    results_table,
+    smallest_within,
+)
 from skilltree.explain.paths import decision_path_text
 from skilltree.explain.report import (
     demonstrator_label_counts,
@@ -45,14 +48,16 @@ from skilltree.io import read_json, save_tensors, write_json, write_text
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pipeline.artifacts import (
-    DAGGER_VARIANT,
+    StoredTree,
     copy_skills,
     find_reusable_skills,
     finish,
     policy,
     prepare,
     require,
+    row_name,
     skill_model,
+    stored_trees,
     variants,
 )
 from skilltree.pipeline.artifacts import distilled as distilled_trees
@@ -145,8 +150,8 @@ def run_train(cfg: Config) -> dict[str, Any]:
 
 
 def run_distill(cfg: Config) -> dict[str, Any]:
-    """Stage 3: roll out the policy, fit the D and DC+D CARTs (and DC+D+DAgger), measure
-    fidelity."""
+    """Stage 3: roll out the policy once; from those roll-outs fit the paper's D and DC+D, ours,
+    DC+D+DAgger and the paper's DC+D at the depths of `distill.depth_sweep`; measure fidelity."""
     started = time.perf_counter()
     run_dir = prepare(cfg)
     require(cfg, run_dir, "train", "distill")
@@ -162,69 +167,97 @@ def run_distill(cfg: Config) -> dict[str, Any]:
     obs_dim = model.config.obs_dim
     feature_names = list(model.config.feature_names or [f"x{i}" for i in range(obs_dim)])
     skill_names = [f"skill {k}" for k in range(len(codebook))]
-    reports = {}
-    best = int(data.completed.max()) if data.n_trajectories else 0
 
     def tree_rollout(distilled: Any, r: int) -> Any:
         return rollout_high_level(cfg, model, tree, codebook, dcfg.dagger_episodes,
                                   protocol.dagger_seed(cfg.seed, r), actor=distilled.predict)
 
-    # One cleaning threshold for DC+D and DC+D+DAgger. Too few roll-outs passing the paper's
-    # (an undertrained policy): lower it until enough do, and say so on the console and in the
-    # report (`dc_threshold_used`).
-    dc = dcfg.dc_threshold
-    if dc is not None:
-        dc = effective_dc_threshold(data.completed, dc, dcfg.dc_min_fraction)
-        if dc != dcfg.dc_threshold:
-            passing = int(np.sum(data.completed > dcfg.dc_threshold))
-            console.print(f"[yellow]distill DC+D: {passing} of {data.n_trajectories} roll-outs "
-                          f"completed more than {dcfg.dc_threshold} subtasks (best {best}, "
-                          f"dc_min_fraction {dcfg.dc_min_fraction}); keeping those that "
-                          f"completed more than {dc}[/yellow]")
-    fitted: dict[str, Any] = {}
-    for name, slug in variants(cfg):
-        threshold = None if name == "D" else dc
-        vcfg = replace(dcfg, dc_threshold=threshold)
-        if (name, slug) == DAGGER_VARIANT:  # DAgger starts from the DC+D tree just fitted
-            distilled, report = distill_with_dagger(data, feature_names, skill_names, vcfg,
-                                                    tree_rollout, start=fitted["DC+D"])
-        else:
-            distilled, report = fit_distilled_tree(data, feature_names, skill_names, vcfg)
-        fitted[name] = (distilled, report)
-        distilled.save(run_dir.checkpoints / f"{slug}.json")
-        report["dc_threshold_used"] = threshold
-        reports[name] = report
-        kept = (f", kept round {report['dagger_selected_round']} of {dcfg.dagger_rounds}"
-                if "dagger_selected_round" in report else "")
-        console.print(f"distill {name}: {report['n_leaves']} leaves, depth {report['depth']}, "
-                      "held-out fidelity "
-                      + percent(report["fidelity"], "no held-out trajectory to measure it on")
-                      + kept)
+    fitted = fit_trees(data, feature_names, skill_names, dcfg, tree_rollout)
+    depths = fit_depth_sweep(data, feature_names, skill_names, dcfg)
+    reports = {f.spec.name: _store_tree(run_dir, f) for f in fitted}
+    for f in fitted:
+        console.print(_distill_line(f, dcfg))
+    if depths:
+        console.print(_depth_line(depths))
     out = {"rollout_acs_mean": float(np.mean(data.completed)), "trajectories": data.n_trajectories,
-           "variants": reports}
+           "variants": reports,
+           "depth_sweep": [{"name": f.spec.name, **_store_tree(run_dir, f)} for f in depths]}
     write_json(run_dir.file("distill.json"), out)
     finish(cfg, run_dir, "distill", started)
     return out
 
 
+def _store_tree(run_dir: RunDir, fitted: FittedTree) -> dict[str, Any]:
+    """Save a fitted tree's checkpoint (remove a stale one when it is unavailable); its
+    distill.json entry."""
+    path = run_dir.checkpoints / f"{fitted.spec.slug}.json"
+    if fitted.tree is None:
+        path.unlink(missing_ok=True)
+        return {**fitted.report, "checkpoint": None}
+    fitted.tree.save(path)
+    return {**fitted.report, "checkpoint": path.relative_to(run_dir.path).as_posix()}
+
+
+def _distill_line(fitted: FittedTree, dcfg: Any) -> str:
+    r = fitted.report
+    if fitted.tree is None:
+        return f"[yellow]distill {fitted.spec.name}: n/a ({fitted.unavailable})[/yellow]"
+    kept = (f", kept round {r['dagger_selected_round']} of {dcfg.dagger_rounds}"
+            if "dagger_selected_round" in r else "")
+    used, configured = r.get("dc_threshold_used"), r.get("dc_threshold_configured")
+    lowered = (f"; [yellow]threshold lowered from more than {configured} to more than {used} "
+               f"subtasks (fewer than {dcfg.dc_min_fraction:.0%} of the roll-outs passed)"
+               "[/yellow]" if used != configured else "")
+    return (f"distill {fitted.spec.name}: {r['n_leaves']} leaves, depth {r['depth']}, "
+            f"{r['criterion']}, {r['n_trajectories_kept']} of {r['n_trajectories']} roll-outs, "
+            "held-out fidelity "
+            + percent(r["fidelity"], "no held-out trajectory to measure it on") + kept + lowered)
+
+
+def _depth_line(depths: list[FittedTree]) -> str:
+    if all(f.tree is None for f in depths):
+        return f"[yellow]distill DC+D depth sweep: n/a ({depths[0].unavailable})[/yellow]"
+    cells = [f"depth {f.spec.depth}: " + ("n/a" if f.tree is None else
+                                          f"{f.tree.n_leaves} leaves, fidelity "
+                                          + percent(f.report["fidelity"], "none held out"))
+             for f in depths]
+    return "distill DC+D depth sweep (the paper's settings): " + "; ".join(cells)
+
+
 def run_evaluate(cfg: Config) -> dict[str, Any]:
-    """Evaluate every policy on the same start states; write results.json and results.md."""
+    """Evaluate every policy (and the DC+D depth sweep) on the same start states; write
+    results.json and results.md."""
     started = time.perf_counter()
     run_dir = prepare(cfg)
     require(cfg, run_dir, "distill", "evaluate")
-    rows = evaluate_run(cfg, run_dir)
+    ev = evaluate_all(cfg, run_dir, depth_sweep=True)
     tasks = cfg.preset.tasks
     title = f"{cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
-    table = results_table(rows, tasks, title)
+    table = results_table(ev.rows, tasks, title) + "\n" + distill_notes(ev, cfg)
     results = {"env": cfg.preset.env_id, "tasks": list(tasks), "seed": cfg.seed,
                "dataset_id": cfg.dataset_ref(), "episodes": cfg.evaluate.episodes,
-               "rows": [r.to_dict() for r in rows]}
+               "rows": [r.to_dict() for r in ev.rows], "same_tree": ev.same_tree}
+    if ev.depths:
+        reference = next((r for r in ev.rows if r.name == REFERENCE_ROW), None)
+        ref_acs = None if reference is None else reference.acs_mean
+        smallest = smallest_within({d["depth"]: d["acs_mean"] for d in ev.depths}, ref_acs)
+        results["depth_sweep"] = {
+            "tree": PAPER_DCD.name, "criterion": "gini", "dc_threshold": cfg.distill.dc_threshold,
+            "reference": REFERENCE_ROW, "reference_acs": ref_acs, "tolerance": WITHIN,
+            "smallest_within": smallest, "rows": ev.depths}
+        table += (f"\n#### {row_name(PAPER_DCD.name)} at depths "
+                  f"{', '.join(str(d['depth']) for d in ev.depths)}\n\nThe paper's DC+D "
+                  "settings on the same roll-outs, evaluated on the same start states.\n\n"
+                  + depth_sweep_table(ev.depths, REFERENCE_ROW, ref_acs, smallest))
     write_json(run_dir.file("results.json"), results)
     write_text(run_dir.file("results.md"), table)
     console.print(table)
     finish(cfg, run_dir, "evaluate", started)
     return results
 
+
+REFERENCE_ROW = "SkillTree"
+"""The policy a distilled tree is compared with (the soft tree, skills sampled)."""
 
 EvalRow = tuple[str, Selector, torch.Tensor, int]
 """(name, select(raw states) -> skills, codebook, leaves): one policy row of a run's table."""
@@ -238,31 +271,111 @@ def run_policies(cfg: Config, model: SkillModel, tree: SoftDecisionTree, codeboo
         ("Prior (reference)", tree_selector(model.prior, model.normalize_obs, "sample",
                                             np.random.default_rng(seed)),
          model.codebook.detach(), model.prior.num_leaves),
-        ("SkillTree", tree_selector(tree, model.normalize_obs, "sample",
-                                    np.random.default_rng(seed)), codebook, tree.num_leaves),
+        (REFERENCE_ROW, tree_selector(tree, model.normalize_obs, "sample",
+                                      np.random.default_rng(seed)), codebook, tree.num_leaves),
         ("SkillTree (greedy)", tree_selector(tree, model.normalize_obs, "argmax"), codebook,
          tree.num_leaves),
         ("SkillTree (hard)", tree_selector(tree, model.normalize_obs, "hard"), codebook,
          tree.num_leaves),
     ]
-    rows += [(f"SkillTree {name}", dt.predict, codebook, dt.n_leaves)
+    rows += [(row_name(name), dt.predict, codebook, dt.n_leaves)
              for name, dt in distilled.items()]
     return rows
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A run's evaluation on one set of start states."""
+
+    rows: list[PolicyResult]
+    """Every policy, the distilled trees in table order (an unavailable one as its reason)."""
+    depths: list[dict[str, Any]]
+    """The DC+D depth sweep: per depth its leaves, ACS, fidelity (empty when not asked for)."""
+    same_tree: dict[str, str]
+    """Row -> the earlier row whose tree decides every state the same way; one evaluation
+    serves both."""
+    trees: list[StoredTree]
+    """The distilled trees of the table, as Stage 3 left them."""
 
 
 def evaluate_run(cfg: Config, run_dir: RunDir) -> list[PolicyResult]:
     """Every policy of a trained run on the same start states (`PolicyResult` rows); writes
     nothing, so a finished run can be re-examined without touching it."""
+    return evaluate_all(cfg, run_dir).rows
+
+
+def evaluate_all(cfg: Config, run_dir: RunDir, depth_sweep: bool = False) -> Evaluation:
+    """`evaluate_run`, and with `depth_sweep` the DC+D depth sweep's trees, on the same start
+    states. Trees that decide alike (`DistilledTree.decision_signature`) are evaluated once."""
     model = skill_model(run_dir)
     tree, codebook = policy(run_dir)
-    distilled = distilled_trees(cfg, run_dir)
+    table_trees, depth_trees = stored_trees(run_dir)
     ecfg, tasks, h = cfg.evaluate, cfg.preset.tasks, model.config.horizon
     seed = ecfg.start_seed(cfg.seed)
     env = make_env(cfg.preset, ecfg.num_envs, seed)
-    return [evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
-                            leaves)
-            for name, select, cb, leaves in run_policies(cfg, model, tree, codebook, distilled,
-                                                         seed)]
+    by_signature: dict[str, PolicyResult] = {}
+    same: dict[str, str] = {}
+
+    def run(name: str, select: Selector, cb: torch.Tensor, leaves: int) -> PolicyResult:
+        return evaluate_policy(name, select, env, model.decode, cb, tasks, ecfg.episodes, seed, h,
+                               leaves)
+
+    def run_tree(stored: StoredTree) -> PolicyResult:
+        name = row_name(stored.name)
+        if stored.tree is None:
+            return PolicyResult.not_available(name, str(stored.unavailable))
+        key = stored.tree.decision_signature()
+        if key in by_signature:
+            same[name] = by_signature[key].name
+            return replace(by_signature[key], name=name)
+        by_signature[key] = run(name, stored.tree.predict, codebook, stored.tree.n_leaves)
+        return by_signature[key]
+
+    rows = [run(*row) for row in run_policies(cfg, model, tree, codebook, {}, seed)]
+    rows += [run_tree(t) for t in table_trees]
+    table_same = dict(same)
+    depths = []
+    for t in depth_trees if depth_sweep else []:
+        r = run_tree(t)
+        depths.append({"name": r.name, "depth": int(t.report["max_depth"]), "leaves": r.leaves,
+                       "tree_depth": t.report.get("depth"), "acs_mean": r.acs_mean,
+                       "acs_std": r.acs_std, "fidelity": t.report.get("fidelity"),
+                       "episodes": r.episodes, "unavailable": r.unavailable,
+                       "same_tree_as": same.get(r.name)})
+    return Evaluation(rows, depths, table_same, table_trees)
+
+
+def distill_notes(ev: Evaluation, cfg: Config) -> str:
+    """What each distilled row of results.md is: the paper's or ours, its settings, the
+    roll-outs it kept, its fidelity, or why it is n/a."""
+    lines = ["Distilled trees (all from the same roll-outs):", ""]
+    for t in ev.trees:
+        r, name = t.report, row_name(t.name)
+        who = "the paper's" if r.get("paper") else "ours"
+        used, configured = r.get("dc_threshold_used"), r.get("dc_threshold_configured")
+        kept = f"{r.get('n_trajectories_kept')} of {r.get('n_trajectories')} roll-outs"
+        if used is None:
+            data = f"every roll-out ({kept})"
+        elif used < 0:
+            data = (f"every roll-out ({kept}; the threshold lowered from more than "
+                    f"{configured} until it kept them all)")
+        else:
+            data = f"{kept} (completed more than {used} subtasks"
+            data += (f", lowered from more than {configured})" if used != configured else
+                     (", never lowered)" if r.get("paper") else ")"))
+        if t.tree is None:
+            lines.append(f"- {name}: {who}; n/a: {t.unavailable}.")
+            continue
+        fidelity = percent(r.get("fidelity"), "nothing held out")
+        how = (f"criterion {cfg.distill.criterion} (chose {r.get('criterion')})"
+               if not r.get("paper") and cfg.distill.criterion == "best"
+               else f"criterion {r.get('criterion')}")
+        lines.append(f"- {name}: {who}; {how}, depth at most {r.get('max_depth')}, "
+                     f"{r.get('labels', 'most_likely').replace('_', ' ')} labels, fitted on "
+                     f"{data}; held-out fidelity {fidelity}"
+                     + (f"; the same tree as {ev.same_tree[name]}" if name in ev.same_tree
+                        else "") + ".")
+    return "\n".join(lines) + "\n"
 
 
 def run_explain(cfg: Config) -> dict[str, Any]:
@@ -272,7 +385,11 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     require(cfg, run_dir, "distill", "explain")
     model = skill_model(run_dir)
     tree, codebook = policy(run_dir)
-    distilled = distilled_trees(cfg, run_dir)
+    distilled = distilled_trees(run_dir)
+    if not distilled:
+        raise ArtifactError(f"{run_dir.file('distill.json')}: no distilled tree was fitted "
+                            "(each says why); nothing to explain")
+    slugs = dict(variants(cfg))
     xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
     matrix_seed = cfg.seed + protocol.EXPLAIN_MATRIX_OFFSET
     play_env = make_env(cfg.preset, cfg.evaluate.num_envs, matrix_seed, play=True)
@@ -287,12 +404,12 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     plot_skill_subtask_matrix(matrix, [f"skill {i}" for i in range(k)], subtasks,
                               fig / "skill_subtask_matrix")
 
-    for name, slug in variants(cfg):
-        plot_distilled_tree(distilled[name], fig / f"tree_{slug}", descriptions)
-        write_text(fig / f"tree_{slug}.txt", tree_rules_text(distilled[name]))
+    for name, dt in distilled.items():
+        plot_distilled_tree(dt, fig / f"tree_{slugs[name]}", descriptions)
+        write_text(fig / f"tree_{slugs[name]}.txt", tree_rules_text(dt))
 
     # The timeline and decision paths explain the last (most refined) tree that was fitted.
-    explained = variants(cfg)[-1][0]
+    explained = list(distilled)[-1]
     explained_tree = distilled[explained]
     episode_seed = cfg.seed + protocol.EXPLAIN_EPISODE_OFFSET
     episode = record_episode(make_env(cfg.preset, 1, episode_seed), model.decode, codebook,
@@ -318,7 +435,7 @@ def run_explain(cfg: Config) -> dict[str, Any]:
            "timeline": {"skills": episode.skills, "completions": episode.completions,
                         "num_completed": episode.num_completed},
            "soft_tree_path_of_first_state": soft,
-           "trees": {name: f"checkpoints/{slug}.json" for name, slug in variants(cfg)},
+           "trees": {name: f"checkpoints/{slugs[name]}.json" for name in distilled},
            "explained_tree": explained, "figures": sorted(p.name for p in fig.iterdir())}
     write_json(run_dir.file("explain.json"), out)
     for i, d in enumerate(descriptions):

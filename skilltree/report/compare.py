@@ -11,7 +11,7 @@ from pathlib import Path
 
 from skilltree.errors import SkillTreeError
 from skilltree.io import write_text
-from skilltree.report.html import acs_cell, legend, page, relative_link
+from skilltree.report.html import acs_cell, acs_value, legend, page, relative_link
 from skilltree.report.run_data import RunData, load_run
 from skilltree.report.run_report import REPORT_NAME
 from skilltree.report.svg import LINE_COLORS, Series, line_chart
@@ -53,7 +53,7 @@ def _side_by_side(runs: Sequence[RunData], idx: Sequence[int], tasks: Sequence[s
     scale = max(len(tasks), 1)
     for name in names:
         cells = []
-        best = max((float(r["acs_mean"]) for i in idx for r in runs[i].results["rows"]
+        best = max((acs_value(r) for i in idx for r in runs[i].results["rows"]
                     if str(r["name"]) == name), default=0.0)
         for i in idx:
             row = next((r for r in runs[i].results["rows"] if str(r["name"]) == name), None)
@@ -61,7 +61,7 @@ def _side_by_side(runs: Sequence[RunData], idx: Sequence[int], tasks: Sequence[s
                 cells.append('<td class="empty">—</td>')
                 continue
             cell = acs_cell(row, scale)
-            if best > 0 and float(row["acs_mean"]) == best and len(idx) > 1:
+            if best > 0 and acs_value(row) == best and len(idx) > 1:
                 cell = cell.replace('class="acs"', 'class="acs best-cell"', 1)
             cells.append(cell)
         out.append(f'<tr data-row="{escape(name)}"><th scope="row">{escape(name)}</th>'
@@ -110,7 +110,7 @@ def write_comparison(run_dirs: Sequence[str | os.PathLike[str]],
              'Method</th><th class="text">Environment</th><th>Seed</th><th>Best ACS</th>'
              "</tr></thead><tbody>"]
     for run, label in zip(runs, labels, strict=True):
-        best = max(run.results["rows"], key=lambda r: float(r["acs_mean"]), default=None)
+        best = max(run.results["rows"], key=acs_value, default=None)
         best_cell = (acs_cell(best, max(len(run.tasks), 1)).replace(
             "</span></td>", f" ({escape(str(best['name']))})</span></td>")
             if best is not None else "<td>-</td>")

@@ -42,6 +42,11 @@ def page(title: str, header: str, blocks: Sequence[tuple[str, str, str]]) -> str
     )
 
 
+def acs_value(row: Mapping[str, Any]) -> float:
+    """A row's mean ACS for comparisons; -inf for a row that could not be evaluated."""
+    return float("-inf") if row.get("acs_mean") is None else float(row["acs_mean"])
+
+
 def fmt_acs(mean: float, std: float) -> str:
     """ACS as results.md prints it: 'mean ± std' to 2 decimals."""
     return f"{mean:.2f} ± {std:.2f}"
@@ -49,7 +54,10 @@ def fmt_acs(mean: float, std: float) -> str:
 
 def acs_cell(row: Mapping[str, Any], scale: float) -> str:
     """A table cell with a row's ACS, a meter filled to acs_mean / scale, and the exact values as
-    data attributes."""
+    data attributes; 'n/a (why)' for a row that could not be evaluated."""
+    if row.get("acs_mean") is None:
+        why = str(row.get("unavailable") or "not evaluated")
+        return f'<td class="acs empty">n/a ({escape(why)})</td>'
     mean, std = float(row["acs_mean"]), float(row["acs_std"])
     width = 0.0 if scale <= 0 or not math.isfinite(mean) else max(0.0, min(1.0, mean / scale))
     return (f'<td class="acs" data-acs-mean="{mean!r}" data-acs-std="{std!r}">'

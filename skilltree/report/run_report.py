@@ -13,6 +13,7 @@ from pathlib import Path
 from skilltree.io import write_text
 from skilltree.report.html import (
     acs_cell,
+    acs_value,
     legend,
     missing,
     page,
@@ -82,14 +83,14 @@ def header(run: RunData) -> str:
 
 def results_table(rows: list[dict], tasks: list[str]) -> str:
     """results.json's rows as a table (ACS with a meter scaled to the number of subtasks)."""
-    best = max((float(r["acs_mean"]) for r in rows), default=0.0)
+    best = max((acs_value(r) for r in rows), default=0.0)
     head = ["Method", "ACS", "Leaves", *tasks, "Ep. length", "Out of order"]
     out = ['<div class="scroll"><table class="results"><thead><tr>']
     out += [f'<th class="{"text" if i in (0, len(head) - 1) else ""}">{escape(h)}</th>'
             for i, h in enumerate(head)]
     out.append("</tr></thead><tbody>")
     for row in rows:
-        cls = ' class="best"' if best > 0 and float(row["acs_mean"]) == best else ""
+        cls = ' class="best"' if best > 0 and acs_value(row) == best else ""
         leaves = "-" if row.get("leaves") is None else str(row["leaves"])
         out.append(f'<tr{cls} data-row="{escape(str(row["name"]))}"><th scope="row">'
                    f'{escape(str(row["name"]))}</th>{acs_cell(row, max(len(tasks), 1))}'
@@ -101,7 +102,8 @@ def results_table(rows: list[dict], tasks: list[str]) -> str:
         ooo = row.get("out_of_order")
         shown = ("n/a" if ooo is None else ", ".join(f"{t} {v:.2f}" for t, v in ooo.items()
                                                      if round(v, 2) > 0) or "-")
-        out.append(f'<td class="num">{float(row.get("length_mean", float("nan"))):.0f}</td>'
+        length = row.get("length_mean")
+        out.append(f'<td class="num">{float("nan" if length is None else length):.0f}</td>'
                    f'<td class="text">{escape(shown)}</td></tr>')
     out.append("</tbody></table></div>")
     return "".join(out)
@@ -133,9 +135,12 @@ def results(run: RunData) -> str:
             dc_text = "none" if dc is None else f"more than {dc}"
             if dc is not None and configured is not None and dc != configured:
                 dc_text += f" (lowered from {configured})"
+            if v.get("unavailable") is not None:
+                dc_text += f"; n/a: {v['unavailable']}"
             out.append(
-                f'<tr><th scope="row">{escape(name)}</th><td>{escape(str(v.get("n_leaves")))}</td>'
-                f'<td>{escape(str(v.get("depth")))}</td>'
+                f'<tr><th scope="row">{escape(name)}</th>'
+                f'<td>{escape(_or_dash(v.get("n_leaves")))}</td>'
+                f'<td>{escape(_or_dash(v.get("depth")))}</td>'
                 f"<td>{_pct(v.get('fidelity'))}</td><td>{_pct(v.get('fidelity_majority_baseline'))}"
                 f'</td><td>{escape(str(v.get("criterion", "")))}</td>'
                 f'<td>{escape(str(v.get("n_train_states", "")))}</td>'
@@ -146,8 +151,12 @@ def results(run: RunData) -> str:
                    "roll-out trajectories on which the tree picks the policy's most likely "
                    "skill; majority baseline: always picking the most frequent skill. DC "
                    "threshold: DC+D trees keep the roll-outs that completed more than this many "
-                   "subtasks (lowered when too few pass).</p>")
+                   "subtasks (the paper's never lowered, ours lowered when too few pass).</p>")
     return "".join(out)
+
+
+def _or_dash(v: object) -> str:
+    return "-" if v is None else str(v)
 
 
 def _pct(v: object) -> str:

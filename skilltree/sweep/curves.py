@@ -1,4 +1,5 @@
-"""Learning curves: each cell's evaluation ACS against environment steps, summarised over seeds."""
+"""The sweep's figures: each cell's evaluation ACS against environment steps, summarised over
+seeds, and the depth sweep's ACS against leaves."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from skilltree.runs import read_metrics
+from skilltree.sweep.depths import DepthSummary
 from skilltree.sweep.methods import MethodSpec
 
 
@@ -89,6 +91,44 @@ def plot_learning_curves(curves: Sequence[Curve], path_stem: Path) -> list[Path]
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize="small")
     fig.tight_layout()
+    return save_figure(fig, path_stem)
+
+
+def plot_depth_sweep(summaries: Sequence[DepthSummary], path_stem: Path) -> list[Path]:
+    """ACS against leaves of the paper's DC+D at each depth of the depth sweep, mean over seeds,
+    one line per task (each point labelled with its depth), SkillTree's ACS dashed; PNG and
+    SVG."""
+    fig = Figure(figsize=(6.5, 4.5))
+    ax = fig.subplots()
+    for s in summaries:
+        points = [(leaves, acs, d) for leaves, acs, d in zip(s.leaves, s.acs, s.depths,
+                                                               strict=True)
+                  if leaves is not None and acs is not None]
+        if not points:
+            continue
+        x, y, depths = zip(*points, strict=True)
+        (line,) = ax.plot(x, y, marker="o", label=f"{s.task} ({len(s.seeds)} seed"
+                          f"{'s' if len(s.seeds) != 1 else ''})")
+        for xi, yi, d in points:
+            ax.annotate(str(d), (xi, yi), textcoords="offset points", xytext=(4, -10),
+                        fontsize="small", color=line.get_color())
+        if s.reference_acs is not None:
+            ax.axhline(s.reference_acs, color=line.get_color(), linestyle="--", alpha=0.6,
+                       label=f"{s.task}: SkillTree")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("leaves (mean over seeds; labels: depth)")
+    ax.set_ylabel("ACS (mean over seeds)")
+    ax.set_title("DC+D (the paper's settings) at depths "
+                 + ", ".join(str(d) for d in sorted({d for s in summaries for d in s.depths})))
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    return save_figure(fig, path_stem)
+
+
+def save_figure(fig: Figure, path_stem: Path) -> list[Path]:
+    """Write `fig` as `<path_stem>.png` and `.svg`, each atomically; the paths written."""
     path_stem = Path(path_stem)
     path_stem.parent.mkdir(parents=True, exist_ok=True)
     written = []

@@ -1,4 +1,5 @@
-"""The sweep report: results.json, results.md, table.json and the learning-curve figure."""
+"""The sweep report: results.json, results.md, table.json, the learning-curve figure and the
+depth sweep's ACS-vs-leaves figure."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ from typing import Any
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json, write_text
 from skilltree.sweep.config import SweepConfig
-from skilltree.sweep.curves import Curve, plot_learning_curves, read_curve, summarize_curves
+from skilltree.sweep.curves import (
+    Curve,
+    plot_depth_sweep,
+    plot_learning_curves,
+    read_curve,
+    summarize_curves,
+)
+from skilltree.sweep.depths import DepthSummary, depth_summaries
 from skilltree.sweep.methods import MethodSpec
 from skilltree.sweep.plan import CELL_LOG, FAILED_MARKER, Cell, CellOutcome
 from skilltree.sweep.table import TableRow, aggregate_table, table_markdown
@@ -23,6 +31,8 @@ from skilltree.sweep.table_json import (
 
 TABLE_JSON = "table.json"
 """The sweep's table as JSON (`skilltree.sweep.table_json`), beside results.md."""
+DEPTH_FIGURE = "acs_vs_leaves"
+"""The depth sweep's figure (`.png`, `.svg`), written when some cell has a depth sweep."""
 
 
 def write_report(sweep: SweepConfig, cells: Sequence[Cell],
@@ -52,7 +62,6 @@ def write_report(sweep: SweepConfig, cells: Sequence[Cell],
             steps, mean, std = summarize_curves(series)
             curves.append(Curve(env, method, methods[method].curve_metric, steps.tolist(),
                                 mean.tolist(), std.tolist(), len(series)))
-    figures = plot_learning_curves(curves, sweep.root / "learning_curves")
     cell_records = []
     for c in cells:
         o = outcomes.get(c.key)
@@ -64,24 +73,30 @@ def write_report(sweep: SweepConfig, cells: Sequence[Cell],
     status_counts = {s: sum(r["status"] == s for r in cell_records)
                      for s in ("done", "skipped", "failed", "not run")}
     compute = sum(r["seconds"] or 0.0 for r in cell_records if r["status"] in ("done", "skipped"))
+    table = build_table_json([c.key for c in cells], per_cell, protocol=sweep.protocol,
+                             commit=git_commit(), machine=machine_spec())
+    depths = depth_summaries(table)
+    figures = plot_learning_curves(curves, sweep.root / "learning_curves")
+    if depths:
+        figures += plot_depth_sweep(list(depths.values()), sweep.root / DEPTH_FIGURE)
     report = {
         "name": sweep.name, "sweep": sweep.to_dict(), "wall_time_s": wall_seconds,
         "cell_seconds_total": compute, "counts": status_counts, "cells": cell_records,
         "table": [r.to_dict() for r in rows], "curves": [asdict(c) for c in curves],
         "figures": [p.name for p in figures],
+        "depth_sweep": [asdict(d) for d in depths.values()],
     }
-    table = build_table_json([c.key for c in cells], per_cell, protocol=sweep.protocol,
-                             commit=git_commit(), machine=machine_spec())
     write_json(sweep.root / "results.json", report)
     write_table_json(sweep.root / TABLE_JSON, table)
-    write_text(sweep.root / "results.md", _report_markdown(sweep, rows, table, cell_records,
-                                                           status_counts, wall_seconds, compute))
+    write_text(sweep.root / "results.md", _report_markdown(sweep, rows, table, depths,
+                                                           cell_records, status_counts,
+                                                           wall_seconds, compute))
     return report
 
 
 def _report_markdown(sweep: SweepConfig, rows: Sequence[TableRow], table: Mapping[str, Any],
-                     cells: Sequence[dict], counts: Mapping[str, int], wall: float,
-                     compute: float) -> str:
+                     depths: Mapping[str, DepthSummary], cells: Sequence[dict],
+                     counts: Mapping[str, int], wall: float, compute: float) -> str:
     lines = [f"# Sweep `{sweep.name}`", "",
              f"Environments: {', '.join(dict.fromkeys(c['env'] for c in cells))}; methods: "
              f"{', '.join(sweep.methods)}; seeds: {', '.join(map(str, sweep.seeds))}; "
@@ -89,9 +104,16 @@ def _report_markdown(sweep: SweepConfig, rows: Sequence[TableRow], table: Mappin
              f"Cells: {counts['done']} ran, {counts['skipped']} already finished, "
              f"{counts['failed']} failed, {counts['not run']} not run. Wall time of this sweep "
              f"invocation: {wall:.1f} s; cell time of all finished cells: {compute:.1f} s.", ""]
-    lines.append(table_markdown(rows, expected_seeds=len(sweep.seeds)) if rows
-                 else "No finished cells yet.\n")
-    lines += ["![learning curves](learning_curves.png)", "",
+    smallest = {task: d.text() for task, d in depths.items()}
+    lines.append(table_markdown(rows, expected_seeds=len(sweep.seeds), smallest=smallest)
+                 if rows else "No finished cells yet.\n")
+    lines += ["![learning curves](learning_curves.png)", ""]
+    if depths:
+        lines += ["How small the explanation can be: the paper's DC+D at each depth of the "
+                  "depth sweep, on the same roll-outs and start states as the table (mean over "
+                  "seeds; `dc+d-depth<d>` below).", "",
+                  f"![ACS vs leaves]({DEPTH_FIGURE}.png)", ""]
+    lines += [
               f"## Per-seed table (`{TABLE_JSON}`)", "", table_json_markdown(table)]
     failed = [c for c in cells if c["status"] == "failed"]
     if failed:

@@ -5,9 +5,11 @@
                                "leaves": [float | null] | null}}}}
 
 TASK is the environment id (the preset name), METHOD the row's short name (`POLICY_KEYS`, e.g.
-`skilltree`, `dc+d`, `vq-spirl`). `acs[i]` and `leaves[i]` belong to `seeds[i]`, which lists
-every seed the sweep planned for that method; a seed whose cell did not finish, or did not report
-that policy, is null, never 0, so a program checking a table sees what is missing. `leaves` is
+`skilltree`, `dc+d` (the paper's), `dc+d-best` (ours), `vq-spirl`; the depth sweep's trees are
+`dc+d-depth1` ... `dc+d-depth6`). `acs[i]` and `leaves[i]` belong to `seeds[i]`, which lists
+every seed the sweep planned for that method; a seed whose cell did not finish, did not report
+that policy or reported it n/a (e.g. the paper's DC+D when too few roll-outs passed its
+threshold) is null, never 0, so a program checking a table sees what is missing. `leaves` is
 null for a method none of whose policies has leaves. `table_json_markdown` renders the JSON as
 the markdown table the sweep puts in its report, so the file and the report cannot disagree.
 """
@@ -26,6 +28,7 @@ import torch
 
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
+from skilltree.sweep.depths import BESIDE, DEPTH_METHOD, REFERENCE, depth_summaries
 
 POLICY_KEYS: dict[str, str] = {
     "SkillTree": "skilltree",
@@ -33,6 +36,8 @@ POLICY_KEYS: dict[str, str] = {
     "SkillTree (hard)": "skilltree-hard",
     "SkillTree D": "d",
     "SkillTree DC+D": "dc+d",
+    "SkillTree D (ours: best criterion)": "d-best",
+    "SkillTree DC+D (ours: best criterion, threshold fallback)": "dc+d-best",
     "SkillTree DC+D+DAgger": "dc+d-dagger",
     "Prior (reference)": "skilltree-prior",
     "VQ-SPiRL": "vq-spirl",
@@ -45,7 +50,9 @@ POLICY_KEYS: dict[str, str] = {
     "BC+SAC": "bc-sac",
     "BC+SAC (deterministic)": "bc-sac-deterministic",
 }
-"""METHOD key of each policy name in results.json rows; other names get `slug(name)`."""
+"""METHOD key of each policy name in results.json rows; the depth sweep's `SkillTree DC+D depth
+<d>` get `dc+d-depth<d>`, other names `slug(name)`."""
+_DEPTH_ROW = re.compile(r"^SkillTree DC\+D depth (\d+)$")
 
 CellKey = tuple[str, str, int]
 """(env, method, seed) of a planned cell."""
@@ -58,7 +65,19 @@ def slug(name: str) -> str:
 
 def policy_key(policy: str) -> str:
     """The METHOD key of a results.json row name."""
+    depth = _DEPTH_ROW.match(policy)
+    if depth is not None:
+        return DEPTH_METHOD.format(int(depth.group(1)))
     return POLICY_KEYS.get(policy) or slug(policy)
+
+
+def result_rows(res: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    """A cell's rows for the table: its results.json `rows`, then its DC+D depth sweep's, each
+    named `SkillTree DC+D depth <d>`."""
+    depths = (res.get("depth_sweep") or {}).get("rows") or []
+    return [*res.get("rows", []),
+            *({"name": d.get("name") or f"SkillTree DC+D depth {d['depth']}",
+               "acs_mean": d.get("acs_mean"), "leaves": d.get("leaves")} for d in depths)]
 
 
 def build_table_json(planned: Sequence[CellKey],
@@ -80,7 +99,7 @@ def build_table_json(planned: Sequence[CellKey],
         seeds.setdefault((env, method), [])
         if int(seed) not in seeds[(env, method)]:
             seeds[(env, method)].append(int(seed))
-        for row in res.get("rows", []):
+        for row in result_rows(res):
             if row["name"] not in group:
                 group.append(row["name"])
             values[(env, method, row["name"], int(seed))] = row
@@ -104,7 +123,8 @@ def build_table_json(planned: Sequence[CellKey],
                       for r in found]
             table[key if counts[key] == 1 else f"{method}/{key}"] = {
                 "seeds": order,
-                "acs": [None if r is None else float(r["acs_mean"]) for r in found],
+                "acs": [None if r is None or r.get("acs_mean") is None else float(r["acs_mean"])
+                        for r in found],
                 "leaves": leaves if any(v is not None for v in leaves) else None,
             }
         tasks[env] = table
@@ -164,11 +184,16 @@ def _fmt_leaves(values: Sequence[float]) -> str:
 
 def table_json_markdown(table: Mapping[str, Any]) -> str:
     """Per task: each METHOD's ACS mean +- std over the seeds it has, every seed's value
-    ('missing' where null), mean leaves and how many of its seeds it has."""
+    ('missing' where null), mean leaves and how many of its seeds it has; with a depth sweep,
+    the smallest tree within 5% of SkillTree beside `dc+d`."""
     out = [f"Protocol `{table['protocol']}`; commit `{table['commit']}`; machine: "
            f"{table['machine']}.", ""]
+    summaries = depth_summaries(table)
     for task, methods in table["tasks"].items():
         head = ["Method", "ACS (mean ± std over seeds)", "per seed", "Leaves", "Seeds"]
+        summary = summaries.get(task)
+        if summary is not None:
+            head.append(f"Smallest tree within {100 * summary.tolerance:.0f}% of `{REFERENCE}`")
         out += [f"#### {task}", "", "| " + " | ".join(head) + " |",
                 "|" + "|".join(["---"] * len(head)) + "|"]
         for method, entry in methods.items():
@@ -182,11 +207,16 @@ def table_json_markdown(table: Mapping[str, Any]) -> str:
                 _fmt_leaves(leaves) if leaves else "-",
                 str(n) if len(acs) == n else f"{len(acs)} of {n}",
             ]
+            if summary is not None:
+                cells.append(summary.text() if method == BESIDE else "")
             out.append("| " + " | ".join(cells) + " |")
         out.append("")
     out.append("From `table.json`: per seed, each seed's mean ACS over its evaluation episodes, "
-               "in seed order ('missing': the cell did not finish or did not report that row); "
-               "the ± is the population std over the seeds present; leaves = mean over them.")
+               "in seed order ('missing': the cell did not finish, did not report that row, or "
+               "reported it n/a); the ± is the population std over the seeds present; leaves = "
+               "mean over them. `dc+d-depth<d>`: the paper's DC+D at depth d on the same "
+               "roll-outs; the smallest tree within 5% is the smallest depth whose mean ACS is at "
+               f"least 95% of `{REFERENCE}`'s, both over the seeds that have every depth.")
     return "\n".join(out) + "\n"
 
 

@@ -20,30 +20,11 @@ from skilltree.distill import (
     fit_distilled_tree,
 )
 from skilltree.errors import ArtifactError, DatasetError, SkillTreeError
+from tests.distill.rollouts import NAMES6, SKILLS4
+from tests.distill.rollouts import random_dataset as _random_dataset
 
 GRID = np.array([0.1, 0.2, 0.3, 0.4, 0.6, 0.7, 0.8, 0.9])
 """f0 values every trajectory visits twice, so train and held-out see the same values."""
-
-
-def _random_dataset(seed: int = 0, n_traj: int = 60, length: int = 20, dim: int = 6):
-    """Policy probabilities that depend on a few features, one constant goal feature."""
-    rng = np.random.default_rng(seed)
-    states, labels, probs = [], [], []
-    for _ in range(n_traj):
-        s = rng.random((length, dim))
-        s[:, 3] = 0.75  # a constant "goal" dimension
-        logits = 6 * np.stack([s[:, 0], s[:, 1], 0.5 * s[:, 2] + 0.5 * s[:, 0], s[:, 4]], axis=1)
-        p = np.exp(logits)
-        p /= p.sum(axis=1, keepdims=True)
-        states.append(s)
-        probs.append(p)
-        labels.append(np.array([rng.choice(4, p=row) for row in p]))
-    completed = rng.integers(0, 6, n_traj)
-    return HighLevelDataset.from_trajectories(states, labels, completed, probs)
-
-
-NAMES6 = ["microwave", "kettle", "burner", "goal_x", "light", "slide"]
-SKILLS4 = ["open microwave", "move kettle", "turn burner", "flip light"]
 
 
 def test_from_trajectories_stacks_and_numbers_trajectories():

@@ -387,7 +387,9 @@ def test_skilltree_tiny_sweep_end_to_end(tmp_path, monkeypatch):
     assert report["counts"]["done"] == 2, report["cells"]
     policies = [r["policy"] for r in report["table"]]
     assert {"SkillTree", "SkillTree D", "SkillTree DC+D"} <= set(policies)
-    assert all(r["seeds"] == [0, 1] for r in report["table"])
+    # Every row accounts for both seeds: evaluated, or n/a with its reason (the tiny policy
+    # completes no subtask, so no roll-out passes the paper's DC+D threshold).
+    assert all(sorted([*r["seeds"], *r["not_available"]]) == [0, 1] for r in report["table"])
     (curve,) = report["curves"]
     assert curve["metric"] == "eval_soft/acs_mean" and curve["seeds"] == 2 and curve["steps"]
     again = run_sweep(sweep)
