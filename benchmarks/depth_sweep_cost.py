@@ -3,10 +3,11 @@
     python benchmarks/depth_sweep_cost.py runs/minikitchen-mkbl-seed0 [--repeat 2]
 
 Times the evaluate stage's evaluation (`pipeline.stages.evaluate_all`) of each run twice on the
-same start states: the table's rows alone, and the rows plus the depth sweep's trees (the
-distill stage must have run with a non-empty `distill.depth_sweep`). Both numbers are the best
-of `--repeat`; the difference is what the depth sweep costs. Also prints how many distinct
-trees were evaluated (trees that decide alike share one evaluation) and each depth's row.
+same start states, single-threaded as the stage runs: the table's rows alone, and the rows plus
+the depth sweep's trees (the distill stage must have run with a non-empty
+`distill.depth_sweep`). Both numbers are the best of `--repeat`; the difference is what the depth
+sweep costs. Also prints how many distinct depth trees were evaluated (trees that decide alike
+share one evaluation) and each depth's row.
 Writes nothing. Prints Markdown.
 """
 
@@ -20,13 +21,15 @@ from skilltree.config import config_from_dict
 from skilltree.io import read_json
 from skilltree.pipeline.stages import evaluate_all
 from skilltree.runs import RunDir
+from skilltree.threads import torch_threads
 
 
 def best_time(run: RunDir, cfg, depth_sweep: bool, repeat: int) -> tuple[float, object]:
     best, ev = float("inf"), None
     for _ in range(repeat):
         started = time.perf_counter()
-        ev = evaluate_all(cfg, run, depth_sweep=depth_sweep)
+        with torch_threads(1):  # as the pipeline runs every stage
+            ev = evaluate_all(cfg, run, depth_sweep=depth_sweep)
         best = min(best, time.perf_counter() - started)
     return best, ev
 

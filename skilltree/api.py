@@ -114,8 +114,9 @@ class Results:
         records = []
         for r in self.rows:
             rec = {"policy": r.name, "acs_mean": r.acs_mean, "acs_std": r.acs_std,
-                   "leaves": r.leaves, "length_mean": r.length_mean, "episodes": r.episodes}
-            rec.update({f"success/{t}": r.success[t] for t in self.tasks})
+                   "leaves": r.leaves, "length_mean": r.length_mean, "episodes": r.episodes,
+                   "unavailable": r.unavailable}
+            rec.update({f"success/{t}": r.success.get(t) for t in self.tasks})
             records.append(rec)
         return pd.DataFrame.from_records(records).set_index("policy")
 

@@ -141,6 +141,8 @@ def check_flags(command: str, args: Sequence[str]) -> None:
             continue
         if not eq:
             if i >= len(args) or args[i].startswith("--"):
+                if typing.get_origin(hint) in (tuple, list):
+                    continue  # an empty list, e.g. `--distill.depth-sweep` to fit none
                 raise SkillTreeError(f"{flag}: missing value")
             value = args[i]
             i += 1

@@ -84,7 +84,9 @@ def test_evaluate_reproduces_the_run_and_takes_another_task(run) -> None:
     assert [r.to_dict() for r in again.rows] == [r.to_dict() for r in run.results.rows]
     other = run.evaluate(episodes=2, tasks=("kettle", "microwave"))
     assert other.tasks == ("kettle", "microwave") and other.episodes == 2
-    assert all(set(r.success) == {"kettle", "microwave"} for r in other.rows)
+    assert all(set(r.success) == {"kettle", "microwave"} for r in other.rows
+               if r.unavailable is None)
+    assert other.row("dc+d").unavailable == run.results.row("dc+d").unavailable
 
 
 def test_bad_calls_fail_with_one_line(run, tmp_path) -> None:

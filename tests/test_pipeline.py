@@ -1,13 +1,20 @@
 """End to end: `skilltree run` at the tiny budget, stage-level resume, stale-artifact refusal."""
 
 import json
+import shutil
 
 import pytest
 
 from skilltree.cli import main
 from skilltree.config import apply_overrides, build_config
+from skilltree.distill import DistilledTree
+from skilltree.envs.factory import make_env
 from skilltree.errors import ArtifactError
-from skilltree.pipeline import run_train, variants
+from skilltree.evaluate import evaluate_policy, smallest_within
+from skilltree.models.skill_model import SkillModel
+from skilltree.pipeline import run_distill, run_evaluate, run_train, variants
+from skilltree.rl.sac import load_trained_policy
+from skilltree.runs import RunDir
 
 EXPECTED = [
     "config.json", "dataset.json", "metrics.csv", "pretrain.json", "train.json", "distill.json",
@@ -125,7 +132,8 @@ def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
     results = json.loads((run / "results.json").read_text())
     assert results["tasks"] == ["kettle", "light switch", "slide cabinet"]
     assert results["env"] == "MiniKitchen-v0"
-    assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"])
+    assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"]
+               if row["unavailable"] is None)
 
 
 def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):
@@ -135,3 +143,72 @@ def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "light swich" in err and "did you mean 'light switch'" in err
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_papers_dcd_is_na_with_its_reason_and_ours_falls_back(tiny_run):
+    """The tiny policy completes no subtask: no roll-out passes the paper's threshold, so its
+    DC+D (and the depth sweep) is n/a with the reason, while ours keeps every roll-out."""
+    _, _, run = tiny_run
+    distill = json.loads((run / "distill.json").read_text())
+    paper = distill["variants"]["DC+D"]
+    reason = ("0 of 8 roll-outs completed more than 2 subtasks (best 0); fitting and holding "
+              "out needs 2; the paper's threshold is not lowered")
+    assert paper["unavailable"] == reason and paper["checkpoint"] is None
+    assert paper["dc_threshold_used"] == 2 and paper["criterion"] == "gini"
+    assert not (run / "checkpoints" / "distilled_DCD.json").exists()
+    ours = distill["variants"]["DC+D (ours: best criterion, threshold fallback)"]
+    assert ours["dc_threshold_used"] == -1 and ours["n_trajectories_kept"] == 8
+    assert [d["max_depth"] for d in distill["depth_sweep"]] == [1, 2, 3, 4, 5, 6]
+    assert {d["unavailable"] for d in distill["depth_sweep"]} == {reason}
+    results = json.loads((run / "results.json").read_text())
+    row = next(r for r in results["rows"] if r["name"] == "SkillTree DC+D")
+    assert row["acs_mean"] is None and row["unavailable"] == reason
+    assert [d["depth"] for d in results["depth_sweep"]["rows"]] == [1, 2, 3, 4, 5, 6]
+    assert results["depth_sweep"]["smallest_within"] is None
+    md = (run / "results.md").read_text()
+    assert f"| SkillTree DC+D | n/a ({reason}) |" in md
+    assert f"Every depth n/a: {reason}." in md
+
+
+def test_depth_sweep_is_scored_on_the_evaluate_stages_start_states(tiny_run, tmp_path):
+    """A copy of the tiny run, distilled again without cleaning (so the paper's DC+D is fitted)
+    at depths 1, 2 and 6: every depth is evaluated like the other rows, and a tree evaluated
+    once for two rows gives what a fresh evaluation of it gives."""
+    _, _, run = tiny_run
+    copy = tmp_path / "runs" / run.name
+    shutil.copytree(run, copy)
+    cfg = apply_overrides(build_config("minikitchen-mkbl", "tiny"), {
+        "runs_root": str(tmp_path / "runs"), "progress": False,
+        "distill": {"dc_threshold": None, "depth_sweep": [1, 2, 6], "dagger_rounds": 0}})
+    run_distill(cfg)
+    results = run_evaluate(cfg)
+    sweep = results["depth_sweep"]
+    rows = {r["name"]: r for r in results["rows"]}
+    assert [d["depth"] for d in sweep["rows"]] == [1, 2, 6]
+    assert all(d["leaves"] <= 2 ** d["depth"] and d["unavailable"] is None
+               for d in sweep["rows"])
+    assert rows["SkillTree DC+D"]["leaves"] == sweep["rows"][-1]["leaves"]
+    # No cleaning: DC+D is D's tree, and depth 6 is DC+D's; the first row holding it is D.
+    assert results["same_tree"]["SkillTree DC+D"] == "SkillTree D"
+    assert sweep["rows"][-1]["same_tree_as"] == "SkillTree D"
+    assert sweep["rows"][0]["same_tree_as"] is None
+    assert sweep["reference_acs"] == rows["SkillTree"]["acs_mean"]
+    assert sweep["smallest_within"] == smallest_within(
+        {d["depth"]: d["acs_mean"] for d in sweep["rows"]}, sweep["reference_acs"])
+    # A fresh evaluation of the depth-1 tree on the evaluate stage's start states.
+    tree = DistilledTree.load(copy / "checkpoints" / "distilled_DCD_depth1.json")
+    model = SkillModel.load(copy / "checkpoints" / "skill_model")
+    _, codebook = load_trained_policy(RunDir(copy))
+    seed = cfg.evaluate.start_seed(cfg.seed)
+    fresh = evaluate_policy("depth 1", tree.predict, make_env(cfg.preset, cfg.evaluate.num_envs,
+                                                              seed),
+                            model.decode, codebook, cfg.preset.tasks, cfg.evaluate.episodes,
+                            seed, model.config.horizon, tree.n_leaves)
+    first = sweep["rows"][0]
+    assert (fresh.acs_mean, fresh.acs_std, fresh.leaves) == (first["acs_mean"],
+                                                             first["acs_std"], first["leaves"])
+    md = (copy / "results.md").read_text()
+    assert "#### SkillTree DC+D at depths 1, 2, 6" in md
+    assert "| Depth | Leaves | ACS | Held-out fidelity |" in md
+    assert "Smallest tree within 5% of SkillTree's ACS" in md
+    assert "the same tree as SkillTree D" in md

@@ -57,7 +57,7 @@ def acs_cell(row: Mapping[str, Any], scale: float) -> str:
     data attributes; 'n/a (why)' for a row that could not be evaluated."""
     if row.get("acs_mean") is None:
         why = str(row.get("unavailable") or "not evaluated")
-        return f'<td class="acs empty">n/a ({escape(why)})</td>'
+        return f'<td class="acs empty"><span class="v">n/a ({escape(why)})</span></td>'
     mean, std = float(row["acs_mean"]), float(row["acs_std"])
     width = 0.0 if scale <= 0 or not math.isfinite(mean) else max(0.0, min(1.0, mean / scale))
     return (f'<td class="acs" data-acs-mean="{mean!r}" data-acs-std="{std!r}">'

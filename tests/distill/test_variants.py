@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from skilltree.cli import parse_config
 from skilltree.distill import (
     DAGGER,
     OURS_D,
@@ -193,3 +194,13 @@ def test_paper_settings_keep_depth_split_and_seed():
         DistillConfig(depth_sweep=(1, 1))
     with pytest.raises(SkillTreeError, match="depth_sweep"):
         DistillConfig(depth_sweep=(0, 2))
+
+
+def test_the_depth_sweep_is_set_from_the_command_line():
+    assert parse_config("distill", ["--budget", "tiny"]).distill.depth_sweep == (1, 2, 3, 4, 5, 6)
+    args = ["--budget", "tiny", "--distill.depth-sweep", "--seed", "3"]
+    assert parse_config("distill", args).distill.depth_sweep == ()  # empty: fit none
+    assert parse_config("distill", ["--distill.depth-sweep", "2", "4"]).distill.depth_sweep == (
+        2, 4)
+    with pytest.raises(SkillTreeError, match="depth-sweep: expected an integer, got 'x'"):
+        parse_config("distill", ["--distill.depth-sweep", "x"])

@@ -52,6 +52,14 @@ def _visible_children(li):
     return li.locator(":scope > details > ul > li")
 
 
+def _acs_text(row):
+    """What a results row's ACS cell shows: 'mean ± std', or 'n/a (why)' for a row the run
+    could not produce (the tiny run's paper DC+D)."""
+    if row["acs_mean"] is None:
+        return f'n/a ({row["unavailable"]})'
+    return f'{row["acs_mean"]:.2f} ± {row["acs_std"]:.2f}'
+
+
 def test_report_in_a_browser(run_dir, browser, tmp_path):
     report = run_dir / "report.html"
     assert report.exists()  # written by the explain stage
@@ -64,13 +72,13 @@ def test_report_in_a_browser(run_dir, browser, tmp_path):
     for i, row in enumerate(rows):
         tr = shown.nth(i)
         assert tr.locator("th").inner_text() == row["name"]
-        assert tr.locator("td.acs .v").inner_text() == (
-            f'{row["acs_mean"]:.2f} ± {row["acs_std"]:.2f}')
+        assert tr.locator("td.acs .v").inner_text() == _acs_text(row)
 
     # The explained tree's panel is the one shown; the others are hidden.
     panels = page.locator(".tree-panel")
     visible = page.locator(".tree-panel:not([hidden])")
-    assert panels.count() == 3 and visible.count() == 1
+    trees = json.loads((run_dir / "explain.json").read_text())["trees"]
+    assert panels.count() == len(trees) and visible.count() == 1
     assert visible.get_attribute("data-tree") == "DC+D+DAgger"
 
     # Collapsing the root hides its children; expanding shows them again.
@@ -133,8 +141,7 @@ def test_comparison_in_a_browser(run_dir, browser, tmp_path):
     assert table.locator("thead th").count() == 3  # policy + two runs
     for i, row in enumerate(rows):
         cells = table.locator("tbody tr").nth(i).locator("td.acs .v")
-        assert [cells.nth(j).inner_text() for j in range(2)] == [
-            f'{row["acs_mean"]:.2f} ± {row["acs_std"]:.2f}'] * 2
+        assert [cells.nth(j).inner_text() for j in range(2)] == [_acs_text(row)] * 2
     page.screenshot(path=str(tmp_path / "compare.png"), full_page=True)
     assert errors == []
     assert all(url.startswith("file://") for url in requests), requests
