@@ -60,12 +60,13 @@ class PolicyResult:
                    length_mean=None, episodes=0, unavailable=reason)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        """The results.json row; `unavailable` only on a row that has it."""
+        d = {
             "name": self.name, "acs_mean": self.acs_mean, "acs_std": self.acs_std,
             "leaves": self.leaves, "success": self.success, "length_mean": self.length_mean,
             "episodes": self.episodes, "out_of_order": self.out_of_order,
-            "unavailable": self.unavailable,
         }
+        return d if self.unavailable is None else {**d, "unavailable": self.unavailable}
 
 
 def evaluate_policy(

@@ -62,6 +62,7 @@ def test_an_unavailable_row_stays_in_the_table_with_its_reason() -> None:
     d = rows[1].to_dict()
     assert d["acs_mean"] is None and d["unavailable"].startswith("0 of 8")
     assert PolicyResult(**d) == rows[1]  # results.json round-trips
+    assert "unavailable" not in rows[0].to_dict()  # only a row that has it
 
 
 def test_smallest_within_on_hand_made_numbers() -> None:

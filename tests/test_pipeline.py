@@ -49,7 +49,7 @@ def test_results_table_is_well_formed(tiny_run):
         if row["name"] == "SkillTree DC+D":
             continue  # n/a here: test_the_papers_dcd_is_na_with_its_reason_and_ours_falls_back
         assert 0.0 <= row["acs_mean"] <= 4.0 and row["acs_std"] >= 0.0
-        assert row["episodes"] == 4 and row["unavailable"] is None
+        assert row["episodes"] == 4 and "unavailable" not in row
         assert set(row["success"]) == set(results["tasks"])
         assert set(row["out_of_order"]) == set(results["tasks"])
     table = (run / "results.md").read_text().splitlines()
@@ -133,7 +133,7 @@ def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
     assert results["tasks"] == ["kettle", "light switch", "slide cabinet"]
     assert results["env"] == "MiniKitchen-v0"
     assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"]
-               if row["unavailable"] is None)
+               if "unavailable" not in row)
 
 
 def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):

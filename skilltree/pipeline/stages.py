@@ -205,9 +205,10 @@ def _distill_line(fitted: FittedTree, dcfg: Any) -> str:
     kept = (f", kept round {r['dagger_selected_round']} of {dcfg.dagger_rounds}"
             if "dagger_selected_round" in r else "")
     used, configured = r.get("dc_threshold_used"), r.get("dc_threshold_configured")
-    lowered = (f"; [yellow]threshold lowered from more than {configured} to more than {used} "
-               f"subtasks (fewer than {dcfg.dc_min_fraction:.0%} of the roll-outs passed)"
-               "[/yellow]" if used != configured else "")
+    to = "keeping every roll-out" if used is not None and used < 0 else f"more than {used}"
+    lowered = (f"; [yellow]threshold lowered from more than {configured} subtasks to {to} "
+               f"(fewer than {dcfg.dc_min_fraction:.0%} of the roll-outs passed)[/yellow]"
+               if used != configured else "")
     return (f"distill {fitted.spec.name}: {r['n_leaves']} leaves, depth {r['depth']}, "
             f"{r['criterion']}, {r['n_trajectories_kept']} of {r['n_trajectories']} roll-outs, "
             "held-out fidelity "
