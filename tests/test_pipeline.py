@@ -1,23 +1,31 @@
 """End to end: `skilltree run` at the tiny budget, stage-level resume, stale-artifact refusal."""
 
 import json
+import shutil
 
 import pytest
 
 from skilltree.cli import main
 from skilltree.config import apply_overrides, build_config
+from skilltree.distill import DistilledTree
+from skilltree.envs.factory import make_env
 from skilltree.errors import ArtifactError
-from skilltree.pipeline import run_train, variants
+from skilltree.evaluate import evaluate_policy, smallest_within
+from skilltree.models.skill_model import SkillModel
+from skilltree.pipeline import run_distill, run_evaluate, run_train, variants
+from skilltree.rl.sac import load_trained_policy
+from skilltree.runs import RunDir
 
 EXPECTED = [
     "config.json", "dataset.json", "metrics.csv", "pretrain.json", "train.json", "distill.json",
     "results.json", "results.md", "explain.json",
     "checkpoints/skill_model.safetensors", "checkpoints/skill_model.json",
     "checkpoints/policy_tree.json", "checkpoints/policy_codebook.safetensors",
-    "checkpoints/distilled_D.json", "checkpoints/distilled_DCD.json",
-    "checkpoints/distilled_DCD_dagger.json", "figures/tree_distilled_DCD_dagger.png",
-    "figures/tree_distilled_DCD.png", "figures/tree_distilled_DCD.svg",
-    "figures/tree_distilled_DCD.txt", "figures/skill_subtask_matrix.png",
+    "checkpoints/distilled_D.json", "checkpoints/distilled_D_best.json",
+    "checkpoints/distilled_DCD_best.json", "checkpoints/distilled_DCD_dagger.json",
+    "figures/tree_distilled_DCD_dagger.png", "figures/tree_distilled_DCD_best.png",
+    "figures/tree_distilled_DCD_best.svg", "figures/tree_distilled_DCD_best.txt",
+    "figures/tree_distilled_D.png", "figures/skill_subtask_matrix.png",
     "figures/skill_timeline.png", "figures/decision_paths.txt", "report.html",
 ]
 
@@ -34,10 +42,14 @@ def test_results_table_is_well_formed(tiny_run):
     results = json.loads((run / "results.json").read_text())
     names = [r["name"] for r in results["rows"]]
     assert names[1:4] == ["SkillTree", "SkillTree (greedy)", "SkillTree (hard)"]
-    assert names[-3:] == ["SkillTree D", "SkillTree DC+D", "SkillTree DC+D+DAgger"]
+    assert names[4:] == ["SkillTree D", "SkillTree DC+D", "SkillTree D (ours: best criterion)",
+                         "SkillTree DC+D (ours: best criterion, threshold fallback)",
+                         "SkillTree DC+D+DAgger"]
     for row in results["rows"]:
+        if row["name"] == "SkillTree DC+D":
+            continue  # n/a here: test_the_papers_dcd_is_na_with_its_reason_and_ours_falls_back
         assert 0.0 <= row["acs_mean"] <= 4.0 and row["acs_std"] >= 0.0
-        assert row["episodes"] == 4
+        assert row["episodes"] == 4 and "unavailable" not in row
         assert set(row["success"]) == set(results["tasks"])
         assert set(row["out_of_order"]) == set(results["tasks"])
     table = (run / "results.md").read_text().splitlines()
@@ -45,18 +57,20 @@ def test_results_table_is_well_formed(tiny_run):
     assert header.count("|") == len(results["tasks"]) + 6
     assert "Out of order" in header
     body = [line for line in table if line.startswith("| SkillTree")]
-    assert len(body) == 6 and all(line.count("|") == header.count("|") for line in body)
+    assert len(body) == 8 and all(line.count("|") == header.count("|") for line in body)
     assert "±" in body[0]
 
 
 def test_distill_report_has_the_dagger_rounds_and_the_timeline_explains_that_tree(tiny_run):
     _, _, run = tiny_run
     distill = json.loads((run / "distill.json").read_text())["variants"]
-    assert "dagger" not in distill["DC+D"]
+    ours = distill["DC+D (ours: best criterion, threshold fallback)"]
+    assert "dagger" not in ours
     rounds = distill["DC+D+DAgger"]["dagger"]
-    # The tiny budget's one round, then the selection roll-out of its refit.
+    # The tiny budget's one round, then the selection roll-out of its refit; DAgger starts
+    # from our DC+D.
     assert [r["round"] for r in rounds] == [1, 2]
-    assert rounds[0]["acting_tree_leaves"] == distill["DC+D"]["n_leaves"]
+    assert rounds[0]["acting_tree_leaves"] == ours["n_leaves"]
     assert rounds[0]["states_added"] > 0 and rounds[1]["states_added"] == 0
     kept = distill["DC+D+DAgger"]["dagger_selected_round"]
     assert kept == (1 if rounds[1]["acting_tree_acs"] >= rounds[0]["acting_tree_acs"] else 0)
@@ -91,11 +105,13 @@ def test_stage_refuses_missing_input(tmp_path):
         run_train(cfg)
 
 
-def test_dagger_rounds_zero_fits_only_the_papers_two_trees():
+def test_dagger_rounds_zero_fits_no_dagger_tree():
     cfg = build_config("minikitchen-mkbl", "tiny")
-    assert [name for name, _ in variants(cfg)] == ["D", "DC+D", "DC+D+DAgger"]
-    paper = apply_overrides(cfg, {"distill": {"dagger_rounds": 0}})
-    assert [name for name, _ in variants(paper)] == ["D", "DC+D"]
+    names = ["D", "DC+D", "D (ours: best criterion)",
+             "DC+D (ours: best criterion, threshold fallback)"]
+    assert [name for name, _ in variants(cfg)] == [*names, "DC+D+DAgger"]
+    no_dagger = apply_overrides(cfg, {"distill": {"dagger_rounds": 0}})
+    assert [name for name, _ in variants(no_dagger)] == names
 
 
 def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
@@ -118,7 +134,8 @@ def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
     results = json.loads((run / "results.json").read_text())
     assert results["tasks"] == ["kettle", "light switch", "slide cabinet"]
     assert results["env"] == "MiniKitchen-v0"
-    assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"])
+    assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"]
+               if "unavailable" not in row)
 
 
 def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):
@@ -128,3 +145,72 @@ def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "light swich" in err and "did you mean 'light switch'" in err
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_papers_dcd_is_na_with_its_reason_and_ours_falls_back(tiny_run):
+    """The tiny policy completes no subtask: no roll-out passes the paper's threshold, so its
+    DC+D (and the depth sweep) is n/a with the reason, while ours keeps every roll-out."""
+    _, _, run = tiny_run
+    distill = json.loads((run / "distill.json").read_text())
+    paper = distill["variants"]["DC+D"]
+    reason = ("0 of 8 roll-outs completed more than 2 subtasks (best 0); fitting and holding "
+              "out needs 2; the paper's threshold is not lowered")
+    assert paper["unavailable"] == reason and paper["checkpoint"] is None
+    assert paper["dc_threshold_used"] == 2 and paper["criterion"] == "gini"
+    assert not (run / "checkpoints" / "distilled_DCD.json").exists()
+    ours = distill["variants"]["DC+D (ours: best criterion, threshold fallback)"]
+    assert ours["dc_threshold_used"] == -1 and ours["n_trajectories_kept"] == 8
+    assert [d["max_depth"] for d in distill["depth_sweep"]] == [1, 2, 3, 4, 5, 6]
+    assert {d["unavailable"] for d in distill["depth_sweep"]} == {reason}
+    results = json.loads((run / "results.json").read_text())
+    row = next(r for r in results["rows"] if r["name"] == "SkillTree DC+D")
+    assert row["acs_mean"] is None and row["unavailable"] == reason
+    assert [d["depth"] for d in results["depth_sweep"]["rows"]] == [1, 2, 3, 4, 5, 6]
+    assert results["depth_sweep"]["smallest_within"] is None
+    md = (run / "results.md").read_text()
+    assert f"| SkillTree DC+D | n/a ({reason}) |" in md
+    assert f"Every depth n/a: {reason}." in md
+
+
+def test_depth_sweep_is_scored_on_the_evaluate_stages_start_states(tiny_run, tmp_path):
+    """A copy of the tiny run, distilled again without cleaning (so the paper's DC+D is fitted)
+    at depths 1, 2 and 6: every depth is evaluated like the other rows, and a tree evaluated
+    once for two rows gives what a fresh evaluation of it gives."""
+    _, _, run = tiny_run
+    copy = tmp_path / "runs" / run.name
+    shutil.copytree(run, copy)
+    cfg = apply_overrides(build_config("minikitchen-mkbl", "tiny"), {
+        "runs_root": str(tmp_path / "runs"), "progress": False,
+        "distill": {"dc_threshold": None, "depth_sweep": [1, 2, 6], "dagger_rounds": 0}})
+    run_distill(cfg)
+    results = run_evaluate(cfg)
+    sweep = results["depth_sweep"]
+    rows = {r["name"]: r for r in results["rows"]}
+    assert [d["depth"] for d in sweep["rows"]] == [1, 2, 6]
+    assert all(d["leaves"] <= 2 ** d["depth"] and d["unavailable"] is None
+               for d in sweep["rows"])
+    assert rows["SkillTree DC+D"]["leaves"] == sweep["rows"][-1]["leaves"]
+    # No cleaning: DC+D is D's tree, and depth 6 is DC+D's; the first row holding it is D.
+    assert results["same_tree"]["SkillTree DC+D"] == "SkillTree D"
+    assert sweep["rows"][-1]["same_tree_as"] == "SkillTree D"
+    assert sweep["rows"][0]["same_tree_as"] is None
+    assert sweep["reference_acs"] == rows["SkillTree"]["acs_mean"]
+    assert sweep["smallest_within"] == smallest_within(
+        {d["depth"]: d["acs_mean"] for d in sweep["rows"]}, sweep["reference_acs"])
+    # A fresh evaluation of the depth-1 tree on the evaluate stage's start states.
+    tree = DistilledTree.load(copy / "checkpoints" / "distilled_DCD_depth1.json")
+    model = SkillModel.load(copy / "checkpoints" / "skill_model")
+    _, codebook = load_trained_policy(RunDir(copy))
+    seed = cfg.evaluate.start_seed(cfg.seed)
+    fresh = evaluate_policy("depth 1", tree.predict, make_env(cfg.preset, cfg.evaluate.num_envs,
+                                                              seed),
+                            model.decode, codebook, cfg.preset.tasks, cfg.evaluate.episodes,
+                            seed, model.config.horizon, tree.n_leaves)
+    first = sweep["rows"][0]
+    assert (fresh.acs_mean, fresh.acs_std, fresh.leaves) == (first["acs_mean"],
+                                                             first["acs_std"], first["leaves"])
+    md = (copy / "results.md").read_text()
+    assert "#### SkillTree DC+D at depths 1, 2, 6" in md
+    assert "| Depth | Leaves | ACS | Held-out fidelity |" in md
+    assert "Smallest tree within 5% of SkillTree's ACS" in md
+    assert "the same tree as SkillTree D" in md
