@@ -185,13 +185,16 @@ class RunDir:
     def mark_done(self, stage: str, config_fingerprint: str,
                   artifacts: Sequence[str | os.PathLike[str]] = (), **extra: Any) -> None:
         """Record `stage` as finished, with the size and SHA-256 of each of its `artifacts`
-        (paths inside the run directory), so a damaged one is later noticed (`damaged`)."""
+        (paths inside the run directory: as `file()` gives them, or relative to it), so a
+        damaged one is later noticed (`damaged`)."""
         sums = {}
+        root = self.path.resolve()
         for a in artifacts:
             path = Path(a)
-            sums[path.relative_to(self.path).as_posix() if path.is_absolute()
-                 else path.as_posix()] = _file_sum(path if path.is_absolute()
-                                                   else self.path / path)
+            if not (path.is_absolute() or path.is_relative_to(self.path)):
+                path = self.path / path  # a name inside the run directory
+            path = path.resolve()
+            sums[path.relative_to(root).as_posix()] = _file_sum(path)
         write_json(
             self.done_marker(stage),
             {"stage": stage, "fingerprint": config_fingerprint, "time": time.time(),

@@ -10,7 +10,7 @@ seconds. Why each default is what it is: docs/design.md.
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from skilltree.errors import SkillTreeError
@@ -36,6 +36,9 @@ class EnvPreset:
     """Episode horizon of the evaluation task."""
     overrides: dict[str, Any]
     """Config overrides, nested as in `Config` (e.g. {"train": {"delta": 1.5}})."""
+    budget_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per budget name, overrides applied on top of that budget for this preset only (a
+    budget's episode counts cost far more on a slow simulator with long episodes)."""
 
 
 _MINIKITCHEN_COMMON: dict[str, Any] = {
@@ -148,6 +151,15 @@ def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
     }
 
 
+_OGBENCH_TINY: dict[str, dict[str, Any]] = {
+    # A tiny run's cost here is nearly all 350-step evaluation episodes: two envs, two episodes
+    # per evaluation and one periodic evaluation keep every stage, row and figure of the run.
+    # Distillation keeps the tiny budget's 8 roll-outs: DC+D needs a few to keep.
+    "train": {"num_envs": 2, "eval_episodes": 2, "eval_every": 1600},
+    "evaluate": {"episodes": 2, "num_envs": 2},
+}
+
+
 PRESETS["calvin"] = EnvPreset(
     name="calvin",
     family="calvin",
@@ -156,6 +168,7 @@ PRESETS["calvin"] = EnvPreset(
     tasks=CALVIN,
     max_episode_steps=360,
     overrides=_ogbench_common(num_skills=8, dc_threshold=2),
+    budget_overrides={"tiny": _OGBENCH_TINY},
 )
 PRESETS["office"] = EnvPreset(
     name="office",
@@ -165,6 +178,7 @@ PRESETS["office"] = EnvPreset(
     tasks=OFFICE,
     max_episode_steps=350,
     overrides=_ogbench_common(num_skills=16, dc_threshold=1),
+    budget_overrides={"tiny": _OGBENCH_TINY},
 )
 
 # Work per stage for each named budget. Keys mirror `Config` sections.

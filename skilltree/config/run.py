@@ -268,8 +268,9 @@ def build_config(
     env = file_overrides.pop("env", env)
     budget = file_overrides.pop("budget", budget)
     preset = resolve_preset(env)
-    base = apply_overrides(Config(env=env, budget=budget),
-                           deep_merge(preset.overrides, resolve_budget(budget)))
+    layers = deep_merge(deep_merge(preset.overrides, resolve_budget(budget)),
+                        preset.budget_overrides.get(budget, {}))
+    base = apply_overrides(Config(env=env, budget=budget), layers)
     return apply_overrides(base, file_overrides, where=source)
 
 

@@ -275,7 +275,9 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     distilled = distilled_trees(cfg, run_dir)
     xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
     matrix_seed = cfg.seed + protocol.EXPLAIN_MATRIX_OFFSET
-    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, matrix_seed, play=True)
+    # Episodes run in rounds of all envs: no more envs than the episodes each skill gets.
+    play_env = make_env(cfg.preset, min(cfg.evaluate.num_envs, xcfg.episodes_per_skill),
+                        matrix_seed, play=True)
     subtasks = list(play_env.subtasks)
     k = len(codebook)
 

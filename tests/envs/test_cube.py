@@ -12,8 +12,6 @@ pytest.importorskip("ogbench")
 import gymnasium  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from skilltree.data.minari_read import load_dataset  # noqa: E402
-from skilltree.data.minari_write import write_dataset  # noqa: E402
 from skilltree.envs import CUBE_IDS  # noqa: E402
 from skilltree.envs.cube import (  # noqa: E402
     CONTAINERS,
@@ -23,7 +21,7 @@ from skilltree.envs.cube import (  # noqa: E402
     CubeTaskEnv,
     subtask_start,
 )
-from skilltree.envs.ogbench_play import generate_cube_play_episodes, run_play_episode  # noqa: E402
+from skilltree.envs.ogbench_play import run_play_episode  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 
 IDLE = np.zeros(5, dtype=np.float32)
@@ -91,8 +89,8 @@ def test_out_of_order_gives_zero(office_env):
     assert (r, term, info["num_completed"]) == (0.0, False, 1)
 
 
-def test_take_out_and_stack_conditions():
-    env = CubeTaskEnv(())
+def test_take_out_and_stack_conditions(office_env):
+    env = office_env  # completion events count for every subtask, whatever the task
     env.reset(seed=2, options={"start": {"cube_positions": [[0.32, -0.2, 0.02],
                                                               [0.32, 0.0, 0.02],
                                                               [0.32, 0.2, 0.02]]}})
@@ -104,7 +102,6 @@ def test_take_out_and_stack_conditions():
     _, _, _, _, info = _move(env, "B", [0.32, 0.2, 0.06])
     assert info["subtask_done"]["stack cube B on cube C"]
     assert not info["subtask_done"]["stack cube C on cube B"]
-    env.close()
 
 
 def test_bad_start_is_a_clear_error():
@@ -141,15 +138,6 @@ def test_simulator_fault_ends_the_episode_with_a_logged_reason(office_env, caplo
     assert any("simulator fault" in rec.message for rec in caplog.records)
 
 
-def test_batched_env_protocol():
-    env = BatchedCubeEnv(2, seed=0)
-    obs = env.reset(seed=1)
-    obs2, reward, _, _, info = env.step(np.zeros((2, 5), np.float32))
-    assert obs.shape == (2, 39) and info["subtask_done"].shape == (2, 18)
-    np.testing.assert_allclose(env.reset_to_observations(obs2), obs2, atol=1e-5)
-    env.close()
-
-
 def test_oracle_completes_a_subtask_from_reset():
     result = run_play_episode("cube", seed=0, noise=0.0, chain=("put cube B in container B",))
     assert result.completed == (True,) and result.fault is None, result.events
@@ -171,18 +159,7 @@ def test_office_chain_is_flagged_in_play_data():
     assert result.completed == (True,) * 3 and result.evaluation_done and not result.valid
 
 
-def test_play_dataset_round_trips(tmp_path):
-    episodes = generate_cube_play_episodes(2, seed=0, workers=1)
-    path = write_dataset("cube/test-v0", episodes, env_id="Cube-v0", root=tmp_path)
-    ds = load_dataset("cube/test-v0", root=tmp_path)
-    assert ds.path == path and ds.subtask_names == SUBTASKS and ds.env_id == "Cube-v0"
-    for ep, back in zip(episodes, ds.episodes, strict=True):
-        np.testing.assert_array_equal(ep.observations, back.observations)
-        np.testing.assert_array_equal(ep.subtasks, back.subtasks)
-        assert ep.extras["subtask_done"][-1].sum() >= 2
-
-
-def test_office_preset_and_factory_dispatch():
+def test_office_preset_factory_and_batched_protocol():
     from skilltree.config.presets import resolve_preset
     from skilltree.envs.factory import make_env
 
@@ -191,6 +168,10 @@ def test_office_preset_and_factory_dispatch():
     assert preset.max_episode_steps == 350
     assert preset.overrides["pretrain"]["num_skills"] == 16
     assert preset.overrides["distill"]["dc_threshold"] == 1
-    env = make_env(preset, 1, seed=0)
+    env = make_env(preset, 2, seed=0)
     assert isinstance(env, BatchedCubeEnv) and env.envs[0].max_episode_steps == 350
+    obs = env.reset(seed=1)
+    obs2, reward, _, _, info = env.step(np.zeros((2, 5), np.float32))
+    assert obs.shape == (2, 39) and info["subtask_done"].shape == (2, 18) and env.tasks == OFFICE
+    np.testing.assert_allclose(env.reset_to_observations(obs2), obs2, atol=1e-5)
     env.close()

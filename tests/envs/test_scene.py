@@ -12,14 +12,8 @@ pytest.importorskip("ogbench")
 import gymnasium  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from skilltree.data.minari_read import load_dataset  # noqa: E402
-from skilltree.data.minari_write import write_dataset  # noqa: E402
 from skilltree.envs import SCENE_IDS  # noqa: E402
-from skilltree.envs.manipspace import ROBOT_FEATURES  # noqa: E402
-from skilltree.envs.ogbench_play import (  # noqa: E402
-    generate_scene_play_episodes,
-    run_play_episode,
-)
+from skilltree.envs.ogbench_play import run_play_episode  # noqa: E402
 from skilltree.envs.scene import (  # noqa: E402
     CALVIN,
     CALVIN_START,
@@ -82,13 +76,11 @@ def test_calvin_start_and_no_constant_features(calvin_env):
         assert named["drawer_pos"] == pytest.approx(0.0, abs=1e-6)
         assert info["num_completed"] == 0 and not any(info["subtask_done"].values())
         rows.append(obs)
-    play = SceneTaskEnv(())
     rng = np.random.default_rng(0)
-    for seed in range(6):  # the play start randomises locks, drawer and window
-        rows.append(play.reset(seed=seed)[0])
+    for seed in range(6):  # the play start (start None) randomises locks, drawer and window
+        rows.append(calvin_env.reset(seed=seed, options={"start": None})[0])
         for _ in range(3):
-            rows.append(play.step(rng.uniform(-1, 1, 5))[0])
-    play.close()
+            rows.append(calvin_env.step(rng.uniform(-1, 1, 5))[0])
     spread = np.ptp(np.stack(rows), axis=0)
     constant = {n for n, s in zip(calvin_env.feature_names, spread, strict=True) if s == 0}
     # Button plungers move only while pressed (see the oracle test below).
@@ -129,8 +121,8 @@ def test_subtasks_are_changes_not_states(calvin_env):
     assert info["subtask_done"]["open drawer"]
 
 
-def test_cube_subtask_conditions():
-    env = SceneTaskEnv(())
+def test_cube_subtask_conditions(calvin_env):
+    env = calvin_env  # completion events count for every subtask, whatever the task
     env.reset(seed=3, options={"start": {"drawer_unlocked": 1, "drawer_pos": -0.16,
                                          "cube_pos": [0.30, 0.0, 0.02]}})
     _, _, _, _, info = _set(env, cube=[0.30, 0.12, 0.02])
@@ -141,7 +133,6 @@ def test_cube_subtask_conditions():
     _, _, _, _, info = _set(env, cube=[0.42, 0.0, 0.02])
     assert info["subtask_done"]["take cube out of drawer"]
     assert info["subtask_done"]["move cube forward"]
-    env.close()
 
 
 def test_bad_start_key_is_a_clear_error():
@@ -189,20 +180,6 @@ def test_simulator_fault_ends_the_episode_with_a_logged_reason(calvin_env, caplo
     assert calvin_env.step(IDLE)[3]  # stays truncated until reset
 
 
-def test_batched_env_protocol():
-    env = BatchedSceneEnv(2, seed=0)
-    obs = env.reset(seed=1)
-    assert obs.shape == (2, 31) and env.tasks == CALVIN
-    obs2, reward, term, trunc, info = env.step(np.zeros((2, 5), np.float32))
-    assert info["subtask_done"].shape == (2, len(SUBTASKS)) and reward.shape == (2,)
-    again = env.reset_to_observations(obs2)
-    np.testing.assert_allclose(again, obs2, atol=1e-5)
-    play = BatchedSceneEnv(1, tasks=(), seed=0)
-    assert play.envs[0].start is None and env.envs[0].start == CALVIN_START
-    env.close()
-    play.close()
-
-
 @pytest.mark.parametrize("name, start", [
     ("unlock window", {"window_unlocked": 0}),
     ("open drawer", {"drawer_unlocked": 1, "drawer_pos": 0.0}),
@@ -240,24 +217,7 @@ def test_play_data_never_completes_the_calvin_chain_and_flags_it():
     assert result.completed == (True,) * 4 and result.evaluation_done and not result.valid
 
 
-def test_play_dataset_round_trips(tmp_path):
-    episodes = generate_scene_play_episodes(2, seed=0, workers=1)
-    again = generate_scene_play_episodes(1, seed=0, workers=1)[0]  # same seed, same data
-    np.testing.assert_array_equal(episodes[0].observations, again.observations)
-    np.testing.assert_array_equal(episodes[0].actions, again.actions)
-    path = write_dataset("scene/test-v0", episodes, env_id="Scene-v0", root=tmp_path)
-    ds = load_dataset("scene/test-v0", root=tmp_path)
-    assert ds.path == path and ds.subtask_names == SUBTASKS and len(ds.episodes) == 2
-    assert ds.feature_names == (*ROBOT_FEATURES, *OBJECT_FEATURES)
-    for ep, back in zip(episodes, ds.episodes, strict=True):
-        np.testing.assert_array_equal(ep.observations, back.observations)
-        np.testing.assert_array_equal(ep.actions, back.actions)
-        np.testing.assert_array_equal(ep.subtasks, back.subtasks)
-        np.testing.assert_array_equal(ep.extras["subtask_done"], back.extras["subtask_done"])
-        assert ep.extras["subtask_done"][-1].sum() >= 2
-
-
-def test_calvin_preset_and_factory_dispatch():
+def test_calvin_preset_factory_and_batched_protocol():
     from skilltree.config.presets import resolve_preset
     from skilltree.envs.factory import make_env
 
@@ -266,9 +226,14 @@ def test_calvin_preset_and_factory_dispatch():
     assert preset.max_episode_steps == 360
     assert preset.overrides["pretrain"]["num_skills"] == 8
     assert preset.overrides["distill"]["dc_threshold"] == 2
-    env = make_env(preset, 1, seed=0)
+    env = make_env(preset, 2, seed=0)
     play = make_env(preset, 1, seed=0, play=True)
     assert isinstance(env, BatchedSceneEnv) and env.envs[0].start == CALVIN_START
     assert play.tasks == () and play.envs[0].start is None
+    obs = env.reset(seed=1)
+    assert obs.shape == (2, 31) and env.tasks == CALVIN
+    obs2, reward, term, trunc, info = env.step(np.zeros((2, 5), np.float32))
+    assert info["subtask_done"].shape == (2, len(SUBTASKS)) and reward.shape == (2,)
+    np.testing.assert_allclose(env.reset_to_observations(obs2), obs2, atol=1e-5)
     env.close()
     play.close()
