@@ -117,6 +117,24 @@ def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
         env.close()
 
 
+RENDERED_FAMILIES = ("kitchen", "calvin", "office")
+"""The MuJoCo families, whose scenes `make_render_env` can draw."""
+
+
+def make_render_env(preset: EnvPreset) -> Any:
+    """One play env of the preset's MuJoCo family that renders RGB frames (`render()`), for
+    drawing recorded states (`set_state`); needs an OpenGL backend (MUJOCO_GL)."""
+    if preset.family == "kitchen":
+        return _kitchen_module(preset).FrankaKitchenEnv((), obs_layout="named",
+                                                        render_mode="rgb_array")
+    if preset.family == "calvin":
+        return _ogbench_module(preset, "scene").SceneTaskEnv(render_mode="rgb_array")
+    if preset.family == "office":
+        return _ogbench_module(preset, "cube").CubeTaskEnv(render_mode="rgb_array")
+    raise SkillTreeError(f"environment family '{preset.family}' is not rendered in 3-D "
+                         f"(rendered: {', '.join(RENDERED_FAMILIES)})")
+
+
 def _stored_space(data: OfflineDataset, key: str, source: str) -> gym.Space | None:
     if key not in data.metadata:
         return None

@@ -240,6 +240,10 @@ class ManipSpaceTaskEnv(gymnasium.Env):
         return self._sim.render()
 
     def close(self) -> None:
+        renderer = getattr(self._sim, "_renderer", None)  # OGBench's close leaves it open
+        if renderer is not None:
+            renderer.close()
+            self._sim._renderer = None
         self._sim.close()
 
     # -- state snapshots -------------------------------------------------------------------

@@ -91,6 +91,12 @@ class RecordedEpisode:
     """(high-level step during which it happened, subtask name), in order."""
     num_completed: int
     """Subtasks completed in the task's order (the episode's ACS)."""
+    env_steps: np.ndarray
+    """(T + 1,) env steps before each high-level step; the last entry is the episode's
+    length."""
+    snapshots: list[dict[str, np.ndarray]] | None = None
+    """With `snapshots=True`: the env's `get_state()` at the start of each high-level step
+    and at the end (T + 1 entries), for drawing the episode (`explain.filmstrip`)."""
 
 
 @torch.no_grad()
@@ -101,21 +107,32 @@ def record_episode(
     select: Selector,
     horizon: int,
     seed: int,
+    snapshots: bool = False,
 ) -> RecordedEpisode:
-    """Run one episode in a 1-env batched environment, recording every high-level decision."""
+    """Run one episode in a 1-env batched environment, recording every high-level decision
+    (and, with `snapshots`, the simulator state at each, from `env.get_state()`)."""
     obs = env.reset(seed=seed)
     names = list(env.subtasks)
     done_before = np.zeros(len(names), dtype=bool)
-    states, skills, completions = [], [], []
-    num_completed, finished, hl_step = 0, False, 0
+    states, skills, completions, env_steps = [], [], [], []
+    shots: list[dict[str, np.ndarray]] = []
+    num_completed, finished, hl_step, t = 0, False, 0, 0
+
+    def snapshot() -> None:
+        if snapshots:
+            shots.append({k: np.asarray(v)[0].copy() for k, v in env.get_state().items()})
+
     while not finished:
         k = int(np.asarray(select(obs))[0])
         states.append(obs[0].copy())
         skills.append(k)
+        env_steps.append(t)
+        snapshot()
         z = codebook[torch.tensor([k])]
         for _ in range(horizon):
             action = decode(torch.as_tensor(obs, dtype=torch.float32), z).numpy()
             obs, _, terminated, truncated, info = env.step(action)
+            t += 1
             now = np.asarray(info["subtask_done"][0], dtype=bool)
             for j in np.flatnonzero(now & ~done_before):
                 completions.append((hl_step, names[j]))
@@ -125,7 +142,10 @@ def record_episode(
                 finished = True
                 break
         hl_step += 1
-    return RecordedEpisode(np.stack(states), np.array(skills), completions, num_completed)
+    env_steps.append(t)
+    snapshot()
+    return RecordedEpisode(np.stack(states), np.array(skills), completions, num_completed,
+                           np.array(env_steps), shots if snapshots else None)
 
 
 def load_states_file(path: Path, obs_dim: int) -> np.ndarray:

@@ -26,8 +26,9 @@ from skilltree.distill import (
     effective_dc_threshold,
     fit_distilled_tree,
 )
-from skilltree.envs.factory import load_play_data, make_env
+from skilltree.envs.factory import RENDERED_FAMILIES, load_play_data, make_env
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
+from skilltree.explain.filmstrip import write_filmstrip
 from skilltree.explain.paths import decision_path_text
 from skilltree.explain.report import (
     demonstrator_label_counts,
@@ -297,10 +298,17 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     explained = variants(cfg)[-1][0]
     explained_tree = distilled[explained]
     episode_seed = cfg.seed + protocol.EXPLAIN_EPISODE_OFFSET
+    rendered = cfg.preset.family in RENDERED_FAMILIES
     episode = record_episode(make_env(cfg.preset, 1, episode_seed), model.decode, codebook,
-                             explained_tree.predict, h, episode_seed)
+                             explained_tree.predict, h, episode_seed, snapshots=rendered)
     plot_skill_timeline(episode.skills, episode.completions, k, fig / "skill_timeline",
                         descriptions)
+    film = None
+    if rendered:  # MiniKitchen has no 3-D scene: its timeline and tree are its pictures
+        film = write_filmstrip(cfg.env, episode.skills, episode.completions, episode.env_steps,
+                               episode.snapshots or [], fig / "filmstrip.png")
+        if "skipped" in film:
+            console.print(f"explain: no filmstrip: {film['skipped']}", markup=False)
 
     if xcfg.states_file is not None:
         states = load_states_file(xcfg.states_file, model.config.obs_dim)
@@ -322,6 +330,8 @@ def run_explain(cfg: Config) -> dict[str, Any]:
            "soft_tree_path_of_first_state": soft,
            "trees": {name: f"checkpoints/{slug}.json" for name, slug in variants(cfg)},
            "explained_tree": explained, "figures": sorted(p.name for p in fig.iterdir())}
+    if film is not None:
+        out["filmstrip"] = film
     write_json(run_dir.file("explain.json"), out)
     for i, d in enumerate(descriptions):
         console.print(f"skill {i:2d}: {d}")

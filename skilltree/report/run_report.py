@@ -6,7 +6,9 @@ missing and which command writes it, so a half-finished run still gets a useful 
 
 from __future__ import annotations
 
+import base64
 import os
+import struct
 from html import escape
 from pathlib import Path
 
@@ -319,6 +321,8 @@ def episode(run: RunData) -> str:
                    f"{escape(str(timeline.get('num_completed', '?')))}.</p>")
     elif ex is None:
         out.append(missing(m for m in run.missing if m.startswith("explain.json")))
+    if (ex or {}).get("filmstrip"):
+        out.append(filmstrip(run, ex["filmstrip"]))
     if run.paths:
         names = [n for n, _ in run.trees]
         panel = (f"tree-{names.index(run.explained_tree)}"
@@ -329,6 +333,30 @@ def episode(run: RunData) -> str:
     elif ex is not None:
         out.append(missing(["figures/decision_paths.txt: not written yet (`skilltree explain`)"]))
     return "".join(out)
+
+
+def filmstrip(run: RunData, film: dict) -> str:
+    """The episode drawn in the real scene (explain's `figures/filmstrip.png`), inlined as a
+    data URI inside an SVG, or why it was not drawn."""
+    head = "<h3>Filmstrip (the same episode in the simulator)</h3>"
+    if "skipped" in film:
+        return f'{head}<p class="note">not drawn: {escape(str(film["skipped"]))}</p>'
+    path = run.path / "figures" / str(film.get("file", "filmstrip.png"))
+    if not path.is_file():
+        return head + missing([f"figures/{path.name}: not written yet (`skilltree explain`)"])
+    data = path.read_bytes()
+    if data[:8] != b"\x89PNG\r\n\x1a\n" or len(data) < 24:
+        return head + missing([f"figures/{path.name}: not a PNG file"])
+    width, height = struct.unpack(">II", data[16:24])  # the IHDR chunk's size fields
+    every = int(film.get("every_nth_switch") or 1)
+    rule = "every skill switch" if every == 1 else f"one of every {every} skill switches"
+    image = (f'<svg class="filmstrip" viewBox="0 0 {width} {height}" width="{width}" '
+             f'height="{height}" role="img" aria-label="frames of the episode">'
+             f'<image width="{width}" height="{height}" href="data:image/png;base64,'
+             f'{base64.b64encode(data).decode("ascii")}"/></svg>')
+    return (f"{head}{image}<p class=\"note\">A frame at the start, at {escape(rule)} and at "
+            "the end; each names the env step, the skill chosen there and the subtasks "
+            "completed before it.</p>")
 
 
 def run_info(run: RunData, out_path: Path) -> str:

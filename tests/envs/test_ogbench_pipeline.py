@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 pytest.importorskip("ogbench")
 
@@ -28,6 +29,7 @@ from skilltree.envs.ogbench_play import (  # noqa: E402
     generate_cube_play_episodes,
     generate_scene_play_episodes,
 )
+from skilltree.explain.filmstrip import renderer_problem, strip_size  # noqa: E402
 from skilltree.models.skill_model import SkillModel  # noqa: E402
 from skilltree.pretrain import FINAL_MODEL_NAME  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
@@ -112,5 +114,12 @@ def test_tiny_run_end_to_end(env, tmp_path):
     figures = run_dir / "figures"
     assert (figures / "tree_distilled_DCD.png").stat().st_size > 0
     assert (figures / "skill_subtask_matrix.png").stat().st_size > 0
+    film = explain["filmstrip"]
+    if renderer_problem() is None:  # rendered: one frame per listed frame, in the report too
+        assert Image.open(figures / film["file"]).size == strip_size(len(film["frames"]))
+        assert film["frames"][0]["step"] == 0 and film["frames"][-1]["skill"] is None
+        assert 'class="filmstrip"' in (run_dir / "report.html").read_text()
+    else:
+        assert film == {"skipped": renderer_problem()}
     assert (run_dir / "report.html").stat().st_size > 0
     assert Path(run_dir / "evaluate.done.json").exists()
