@@ -154,8 +154,10 @@ def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
 _OGBENCH_TINY: dict[str, dict[str, Any]] = {
     # A tiny run's cost here is nearly all 350-step evaluation episodes: two envs, two episodes
     # per evaluation and one periodic evaluation keep every stage, row and figure of the run.
-    # Distillation keeps the tiny budget's 8 roll-outs: DC+D needs a few to keep.
+    # Of the tiny budget's 8 distillation roll-outs DC+D keeps at least 2, the fewest its
+    # held-out split needs (a tiny policy completes a subtask in one roll-out or none).
     "train": {"num_envs": 2, "eval_episodes": 2, "eval_every": 1600},
+    "distill": {"dc_min_fraction": 0.25},
     "evaluate": {"episodes": 2, "num_envs": 2},
 }
 

@@ -50,6 +50,7 @@ def test_the_tiny_budget_is_smaller_for_these_presets_only():
         tiny, default = build_config(env, "tiny"), build_config(env)
         assert (tiny.evaluate.episodes, tiny.evaluate.num_envs, tiny.train.num_envs) == (2, 2, 2)
         assert tiny.train.total_env_steps == 1600 and tiny.distill.episodes == 8
+        assert tiny.distill.dc_min_fraction * tiny.distill.episodes >= 2  # DC+D keeps >= 2
         assert (default.evaluate.episodes, default.train.eval_every) == (30, 50_000)
     kitchen = build_config("minikitchen", "tiny")
     assert (kitchen.evaluate.episodes, kitchen.train.num_envs) == (4, 4)
