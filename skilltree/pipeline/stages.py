@@ -21,7 +21,7 @@ from skilltree.collect import collect
 from skilltree.config import Config
 from skilltree.data.windows import split_by_trajectory
 from skilltree.distill import PAPER_DCD, DistilledTree, FittedTree, fit_depth_sweep, fit_trees
-from skilltree.envs.factory import load_play_data, make_env
+from skilltree.envs.factory import RENDERED_FAMILIES, load_play_data, make_env
 from skilltree.errors import ArtifactError
 from skilltree.evaluate import (
     WITHIN,
@@ -31,6 +31,7 @@ from skilltree.evaluate import (
     results_table,
     smallest_within,
 )
+from skilltree.explain.filmstrip import write_filmstrip
 from skilltree.explain.paths import decision_path_text
 from skilltree.explain.report import (
     demonstrator_label_counts,
@@ -395,8 +396,9 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     slugs = dict(variants(cfg))
     xcfg, h, fig = cfg.explain, model.config.horizon, run_dir.figures
     matrix_seed = cfg.seed + protocol.EXPLAIN_MATRIX_OFFSET
-    play_env = make_env(cfg.preset, cfg.evaluate.num_envs, matrix_seed, play=True,
-                        workers=cfg.evaluate.env_workers)
+    # Episodes run in rounds of all envs: no more envs than the episodes each skill gets.
+    play_env = make_env(cfg.preset, min(cfg.evaluate.num_envs, xcfg.episodes_per_skill),
+                        matrix_seed, play=True, workers=cfg.evaluate.env_workers)
     subtasks = list(play_env.subtasks)
     k = len(codebook)
 
@@ -416,10 +418,17 @@ def run_explain(cfg: Config) -> dict[str, Any]:
     explained = list(distilled)[-1]
     explained_tree = distilled[explained]
     episode_seed = cfg.seed + protocol.EXPLAIN_EPISODE_OFFSET
+    rendered = cfg.preset.family in RENDERED_FAMILIES
     episode = record_episode(make_env(cfg.preset, 1, episode_seed), model.decode, codebook,
-                             explained_tree.predict, h, episode_seed)
+                             explained_tree.predict, h, episode_seed, snapshots=rendered)
     plot_skill_timeline(episode.skills, episode.completions, k, fig / "skill_timeline",
                         descriptions)
+    film = None
+    if rendered:  # MiniKitchen has no 3-D scene: its timeline and tree are its pictures
+        film = write_filmstrip(cfg.env, episode.skills, episode.completions, episode.env_steps,
+                               episode.snapshots or [], fig / "filmstrip.png")
+        if "skipped" in film:
+            console.print(f"explain: no filmstrip: {film['skipped']}", markup=False)
 
     if xcfg.states_file is not None:
         states = load_states_file(xcfg.states_file, model.config.obs_dim)
@@ -441,6 +450,8 @@ def run_explain(cfg: Config) -> dict[str, Any]:
            "soft_tree_path_of_first_state": soft,
            "trees": {name: f"checkpoints/{slugs[name]}.json" for name in distilled},
            "explained_tree": explained, "figures": sorted(p.name for p in fig.iterdir())}
+    if film is not None:
+        out["filmstrip"] = film
     write_json(run_dir.file("explain.json"), out)
     for i, d in enumerate(descriptions):
         console.print(f"skill {i:2d}: {d}")
