@@ -18,6 +18,7 @@ from skilltree.sweep.curves import (
     summarize_curves,
 )
 from skilltree.sweep.depths import DepthSummary, depth_summaries
+from skilltree.sweep.efficiency import Efficiency, efficiency_markdown, sample_efficiency
 from skilltree.sweep.methods import MethodSpec
 from skilltree.sweep.plan import CELL_LOG, FAILED_MARKER, Cell, CellOutcome
 from skilltree.sweep.table import TableRow, aggregate_table, table_markdown
@@ -76,6 +77,7 @@ def write_report(sweep: SweepConfig, cells: Sequence[Cell],
     table = build_table_json([c.key for c in cells], per_cell, protocol=sweep.protocol,
                              commit=git_commit(), machine=machine_spec())
     depths = depth_summaries(table)
+    efficiency = sample_efficiency(cells, {c.key for c in finished}, methods)
     figures = plot_learning_curves(curves, sweep.root / "learning_curves")
     if depths:
         figures += plot_depth_sweep(list(depths.values()), sweep.root / DEPTH_FIGURE)
@@ -85,17 +87,20 @@ def write_report(sweep: SweepConfig, cells: Sequence[Cell],
         "table": [r.to_dict() for r in rows], "curves": [asdict(c) for c in curves],
         "figures": [p.name for p in figures],
         "depth_sweep": [asdict(d) for d in depths.values()],
+        "sample_efficiency": [e.to_dict() for e in efficiency],
     }
     write_json(sweep.root / "results.json", report)
     write_table_json(sweep.root / TABLE_JSON, table)
     write_text(sweep.root / "results.md", _report_markdown(sweep, rows, table, depths,
-                                                           cell_records, status_counts,
-                                                           wall_seconds, compute))
+                                                           efficiency, cell_records,
+                                                           status_counts, wall_seconds,
+                                                           compute))
     return report
 
 
 def _report_markdown(sweep: SweepConfig, rows: Sequence[TableRow], table: Mapping[str, Any],
-                     depths: Mapping[str, DepthSummary], cells: Sequence[dict],
+                     depths: Mapping[str, DepthSummary], efficiency: Sequence[Efficiency],
+                     cells: Sequence[dict],
                      counts: Mapping[str, int], wall: float, compute: float) -> str:
     lines = [f"# Sweep `{sweep.name}`", "",
              f"Environments: {', '.join(dict.fromkeys(c['env'] for c in cells))}; methods: "
@@ -108,6 +113,8 @@ def _report_markdown(sweep: SweepConfig, rows: Sequence[TableRow], table: Mappin
     lines.append(table_markdown(rows, expected_seeds=len(sweep.seeds), smallest=smallest)
                  if rows else "No finished cells yet.\n")
     lines += ["![learning curves](learning_curves.png)", ""]
+    if efficiency:
+        lines += [efficiency_markdown(efficiency)]
     if depths:
         lines += ["How small the explanation can be: the paper's DC+D at each depth of the "
                   "depth sweep, on the same roll-outs and start states as the table (mean over "

@@ -334,6 +334,9 @@ def test_sweep_writes_table_curves_and_figure(tmp_path):
     assert curves["fake-a"]["mean"] == pytest.approx([2.0, 3.0, 4.0])
     assert curves["fake-b"]["mean"] == pytest.approx([3.0, 4.0, 5.0])
     assert curves["fake-a"]["std"] == pytest.approx([np.sqrt(2 / 3)] * 3)
+    # Sample efficiency: the first step at which 1 + seed + s/1000 (fake-a) reaches 3.0.
+    eff = {e["method"]: e for e in report["sample_efficiency"]}
+    assert eff["fake-a"]["steps"] == [2000, 1000, 0] and eff["fake-b"]["steps"] == [1000, 0, 0]
     png, svg = root / "learning_curves.png", root / "learning_curves.svg"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     assert "<svg" in svg.read_text()
@@ -343,6 +346,7 @@ def test_sweep_writes_table_curves_and_figure(tmp_path):
     md = (root / "results.md").read_text()
     assert "### minikitchen-mkbl" in md and "| fake-b | Fake | 3.00 ± 0.82 |" in md
     assert "Wall time of this sweep invocation" in md
+    assert "| minikitchen-mkbl | fake-a | 1k (3 of 3 seeds) |" in md
 
     # aggregate_only runs nothing and leaves the cells not yet run out of the table.
     only = run_sweep(sweep_config(tmp_path, seeds=(0, 1, 2, 3), aggregate_only=True),
