@@ -43,6 +43,7 @@ COLUMNS = 6
 LABEL_PIXELS = 64
 """Height of the label band under each frame (a title and up to three lines of subtasks)."""
 RENDER_TIMEOUT_S = 600
+"""Seconds the rendering child may take before the filmstrip is skipped."""
 
 
 class RendererUnavailable(SkillTreeError):

@@ -19,6 +19,10 @@ from skilltree.envs.minikitchen import SUBTASKS, BatchedMiniKitchen
 from skilltree.errors import DatasetError
 from skilltree.models.skill_model import SkillModel
 
+MAX_ENVS = 64
+"""Demonstrations replayed together at most: each needs its own env, and a MuJoCo env's memory
+is that of a whole scene."""
+
 
 def _default_env_factory(num_envs: int, max_steps: int) -> Any:
     return BatchedMiniKitchen(num_envs=num_envs, tasks=(), max_episode_steps=max_steps, seed=0)
@@ -86,25 +90,34 @@ def closed_loop_check(
     for i, ep in enumerate(demos):
         padded_actions[i, : ep.length] = ep.actions
 
-    def run(policy: Callable[[np.ndarray, int], np.ndarray]) -> np.ndarray:
+    def run(policy: Callable[[np.ndarray, int, slice], np.ndarray]) -> np.ndarray:
         """(N, S) step at which each subtask was first completed within the demo's length, or
-        -1 if it was not."""
-        env = make_env(n, t_max + 1)
-        obs = env.reset_to_observations(first_obs)
-        first = None
-        for t in range(t_max):
-            obs, _, _, _, info = env.step(policy(obs, t))
-            done = np.asarray(info["subtask_done"], dtype=bool)
-            if first is None:
-                first = np.full(done.shape, -1, dtype=np.int64)
-            first[done & (first < 0) & (t < lengths)[:, None]] = t
-        return first
+        -1 if it was not; demos in batches of at most MAX_ENVS envs, each closed after use."""
+        parts = []
+        for lo in range(0, n, MAX_ENVS):
+            rows = slice(lo, min(n, lo + MAX_ENVS))
+            steps = int(lengths[rows].max())
+            env = make_env(rows.stop - rows.start, steps + 1)
+            try:
+                obs = env.reset_to_observations(first_obs[rows])
+                first = None
+                for t in range(steps):
+                    obs, _, _, _, info = env.step(policy(obs, t, rows))
+                    done = np.asarray(info["subtask_done"], dtype=bool)
+                    if first is None:
+                        first = np.full(done.shape, -1, dtype=np.int64)
+                    first[done & (first < 0) & (t < lengths[rows])[:, None]] = t
+            finally:
+                if hasattr(env, "close"):
+                    env.close()
+            parts.append(first)
+        return np.concatenate(parts)
 
-    def skills(obs: np.ndarray, t: int) -> np.ndarray:
-        z = skill_model.codebook[table[:, min(t // h, table.shape[1] - 1)]]
+    def skills(obs: np.ndarray, t: int, rows: slice) -> np.ndarray:
+        z = skill_model.codebook[table[rows, min(t // h, table.shape[1] - 1)]]
         return skill_model.decode(torch.from_numpy(np.asarray(obs, dtype=np.float32)), z).numpy()
 
-    demo_first = run(lambda obs, t: padded_actions[:, t])
+    demo_first = run(lambda obs, t, rows: padded_actions[rows, t])
     skill_first = run(skills)
     skill_model.train(was_training)
     demo_done, skill_done = demo_first >= 0, skill_first >= 0
