@@ -5,8 +5,13 @@ from __future__ import annotations
 import torch
 
 from skilltree.config.pretrain import PretrainConfig
-from skilltree.envs.demonstrator import generate_play_episodes
-from skilltree.envs.minikitchen import ACT_DIM, FEATURE_NAMES, OBS_DIM, SUBTASKS
+from skilltree.envs.minikitchen import (
+    ACT_DIM,
+    FEATURE_NAMES,
+    OBS_DIM,
+    SUBTASKS,
+    generate_play_episodes,
+)
 from skilltree.models.skill_model import SkillModel, SkillModelConfig
 from skilltree.pretrain import closed_loop
 

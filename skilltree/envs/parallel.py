@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from skilltree.envs.reset_seeding import Plan, ResetSeeding
+from skilltree.envs.tasks import env_mask
 from skilltree.errors import EnvWorkerError
 
 EnvMaker = Callable[[int], Any]
@@ -220,12 +221,7 @@ class ParallelEnv:
 
     # -- messaging -----------------------------------------------------------------------------
     def _mask(self, mask: np.ndarray | None) -> np.ndarray:
-        if mask is None:
-            return np.ones(self.num_envs, dtype=bool)
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (self.num_envs,):
-            raise ValueError(f"mask must have shape ({self.num_envs},), got {mask.shape}")
-        return mask
+        return env_mask(mask, self.num_envs)
 
     def _check_idle(self) -> None:
         if self._closed:

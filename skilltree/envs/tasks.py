@@ -37,6 +37,16 @@ def subtask_indices(subtasks: Sequence[str], tasks: Sequence[str]) -> np.ndarray
     return np.asarray(out, dtype=np.int64)
 
 
+def env_mask(mask: np.ndarray | None, num_envs: int) -> np.ndarray:
+    """A batched env's (num_envs,) bool mask of the envs an operation applies to; None = all."""
+    if mask is None:
+        return np.ones(num_envs, dtype=bool)
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != (num_envs,):
+        raise ValueError(f"mask must have shape ({num_envs},), got {mask.shape}")
+    return mask
+
+
 class OrderedTaskTracker:
     """Completion events, in-order progress, reward and termination for `num_envs` episodes."""
 

@@ -46,7 +46,7 @@ from skilltree.envs.minikitchen.world import (
     sample_start_observations,
     subtask_conditions,
 )
-from skilltree.envs.tasks import OrderedTaskTracker
+from skilltree.envs.tasks import OrderedTaskTracker, env_mask
 from skilltree.subtasks import MKBL
 
 
@@ -161,12 +161,7 @@ class BatchedMiniKitchen:
         self.tracker.set_state(state)
 
     def _mask(self, mask: np.ndarray | None) -> np.ndarray:
-        if mask is None:
-            return np.ones(self.num_envs, dtype=bool)
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (self.num_envs,):
-            raise ValueError(f"mask must have shape ({self.num_envs},), got {mask.shape}")
-        return mask
+        return env_mask(mask, self.num_envs)
 
     # ---- dynamics ------------------------------------------------------------------------
     def step(
