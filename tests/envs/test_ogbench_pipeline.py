@@ -42,7 +42,8 @@ FAMILIES = {
                lambda: generate_cube_play_episodes(1, seed=0, workers=1)[0]),
 }
 ROWS = ["Prior (reference)", "SkillTree", "SkillTree (greedy)", "SkillTree (hard)",
-        "SkillTree D", "SkillTree DC+D", "SkillTree DC+D+DAgger"]
+        "SkillTree D", "SkillTree DC+D", "SkillTree D (ours: best criterion)",
+        "SkillTree DC+D (ours: best criterion, threshold fallback)", "SkillTree DC+D+DAgger"]
 
 
 def test_the_tiny_budget_is_smaller_for_these_presets_only():
@@ -50,7 +51,7 @@ def test_the_tiny_budget_is_smaller_for_these_presets_only():
         tiny, default = build_config(env, "tiny"), build_config(env)
         assert (tiny.evaluate.episodes, tiny.evaluate.num_envs, tiny.train.num_envs) == (2, 2, 2)
         assert tiny.train.total_env_steps == 1600 and tiny.distill.episodes == 8
-        assert tiny.distill.dc_min_fraction * tiny.distill.episodes >= 2  # DC+D keeps >= 2
+        assert tiny.distill.dc_min_fraction * tiny.distill.episodes >= 2  # our DC+D keeps >= 2
         assert (default.evaluate.episodes, default.train.eval_every) == (30, 50_000)
     kitchen = build_config("minikitchen", "tiny")
     assert (kitchen.evaluate.episodes, kitchen.train.num_envs) == (4, 4)
@@ -107,13 +108,16 @@ def test_tiny_run_end_to_end(env, tmp_path):
     assert results["env"] == preset.env_id and results["tasks"] == list(preset.tasks)
     assert [r["name"] for r in results["rows"]] == ROWS
     for row in results["rows"]:
+        if row["name"] == "SkillTree DC+D" and row["acs_mean"] is None:
+            assert "the paper's threshold is not lowered" in row["unavailable"]
+            continue  # too few tiny roll-outs passed the paper's threshold: n/a, said so
         assert math.isfinite(row["acs_mean"]) and 0 <= row["acs_mean"] <= len(preset.tasks)
         assert row["episodes"] == 2 and row["leaves"] >= 1
     explain = json.loads((run_dir / "explain.json").read_text())
     for tree in explain["trees"].values():
         assert (run_dir / tree).stat().st_size > 0
     figures = run_dir / "figures"
-    assert (figures / "tree_distilled_DCD.png").stat().st_size > 0
+    assert (figures / "tree_distilled_DCD_best.png").stat().st_size > 0
     assert (figures / "skill_subtask_matrix.png").stat().st_size > 0
     film = explain["filmstrip"]
     if renderer_problem() is None:  # rendered: one frame per listed frame, in the report too
