@@ -4,6 +4,7 @@ resumed with --resume gives the uninterrupted run's results and artifacts, byte 
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import random
@@ -63,7 +64,8 @@ def test_a_stage_killed_at_a_random_moment_resumes_to_the_same_artifacts(tmp_pat
         time.sleep(0.01)  # the stage begins once the command holds the lock
     time.sleep(delay)
     landed = proc.poll() is None
-    os.killpg(proc.pid, signal.SIGKILL)
+    with contextlib.suppress(ProcessLookupError):  # a stage that ended first left no group
+        os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     run_stage(replace(kill_cfg, resume=True), stage)
     why = f"{stage} killed {delay:.2f} s in (landed: {landed})"
