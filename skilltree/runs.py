@@ -260,6 +260,29 @@ class RunDir:
         return info
 
 
+FIND_DEPTH = 6
+"""How many directory levels below a runs root `find_finished` looks (a search trial's cell
+is `<sweep>/trial<i>/<env>/<cell>/`, four levels down)."""
+
+
+def find_finished(root: str | os.PathLike[str], stage: str, config_fingerprint: str,
+                  files: Sequence[str], exclude: str | os.PathLike[str] | None = None,
+                  ) -> RunDir | None:
+    """The first run directory under `root` (in sorted path order, up to `FIND_DEPTH` levels
+    down) where `stage` finished under `config_fingerprint`, intact, with every one of `files`
+    (paths inside it); `exclude` is skipped. Lets a stage that does not depend on the task be
+    copied rather than recomputed."""
+    root, own = Path(root), Path(exclude).resolve() if exclude is not None else None
+    for depth in range(1, FIND_DEPTH + 1):
+        for marker in sorted(root.glob("/".join(["*"] * depth) + f"/{stage}.done.json")):
+            candidate = RunDir(marker.parent)
+            if (candidate.path.resolve() != own
+                    and candidate.is_done(stage, config_fingerprint)
+                    and all(candidate.file(f).exists() for f in files)):
+                return candidate
+    return None
+
+
 def _file_sum(path: Path) -> dict[str, Any]:
     digest = hashlib.sha256()
     with path.open("rb") as fh:

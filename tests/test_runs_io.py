@@ -11,7 +11,7 @@ import torch
 from skilltree.errors import ArtifactError
 from skilltree.fingerprint import fingerprint
 from skilltree.io import atomic_dir, atomic_path, load_tensors, read_json, save_tensors, write_json
-from skilltree.runs import MetricsLogger, RunDir, metric_series, read_metrics
+from skilltree.runs import MetricsLogger, RunDir, find_finished, metric_series, read_metrics
 
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path):
@@ -96,3 +96,24 @@ def test_artifacts_of_a_run_directory_given_relative_to_the_cwd(tmp_path, monkey
     run_dir.file("dataset.json").write_text("{}")
     assert run_dir.damaged("collect") == [f"{run_dir.file('dataset.json')} (2 bytes, 14 when "
                                           "written)"]
+
+
+def test_find_finished_reaches_a_search_trials_cells_and_skips_stale_ones(tmp_path) -> None:
+    # <sweep>/trial<i>/<env>/<cell>/ is four levels below the runs root
+    def finished(rel: str, fp: str, with_file: bool = True) -> RunDir:
+        run = RunDir(tmp_path / rel).create()
+        if with_file:
+            (run.checkpoints / "model.json").write_text("{}")
+        run.mark_done("pretrain", fp, artifacts=["checkpoints/model.json"] if with_file else ())
+        return run
+
+    own = finished("search/trial1/env/seed0", "other")
+    finished("search/trial0/env/seed0-stale", "old")
+    finished("search/trial0/env/seed0-empty", "fp", with_file=False)
+    source = finished("search/trial0/env/seed0", "fp")
+    files = ["checkpoints/model.json"]
+    found = find_finished(tmp_path, "pretrain", "fp", files, exclude=own.path)
+    assert found is not None and found.path == source.path
+    (source.checkpoints / "model.json").write_text('{"changed": 1}')  # damaged since: not trusted
+    assert find_finished(tmp_path, "pretrain", "fp", files) is None
+    assert find_finished(tmp_path, "pretrain", "other", files, exclude=own.path) is None

@@ -15,7 +15,6 @@ import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,7 +38,7 @@ from skilltree.io import (
 from skilltree.pipeline import run_collect
 from skilltree.rl.rollout import Selector
 from skilltree.rl.sac import TrainConfig
-from skilltree.runs import RunDir
+from skilltree.runs import RunDir, find_finished
 
 
 def baseline_config(cfg: Config) -> BaselineConfig:
@@ -95,24 +94,17 @@ class BaselineRun:
         files, fp = REUSABLE_STAGES[stage], self.fingerprint(stage)
         if not self.cfg.reuse_skills:
             return False
-        root = Path(self.cfg.skill_cache if self.cfg.skill_cache is not None
-                    else self.cfg.runs_root)
-        own = self.run_dir.path.resolve()
-        for pattern in (f"*/{stage}.done.json", f"*/*/{stage}.done.json",
-                        f"*/*/*/{stage}.done.json"):
-            for marker in sorted(root.glob(pattern)):
-                source = RunDir(marker.parent)
-                if (source.path.resolve() == own or not source.is_done(stage, fp)
-                        or not all(source.file(f).exists() for f in files)):
-                    continue
-                started = time.perf_counter()
-                for f in files:
-                    with atomic_path(self.run_dir.file(f)) as tmp:
-                        shutil.copyfile(source.file(f), tmp)
-                self.run_dir.mark_done(stage, fp, seconds=time.perf_counter() - started,
-                                       reused_from=str(source.path))
-                return True
-        return False
+        root = self.cfg.skill_cache if self.cfg.skill_cache is not None else self.cfg.runs_root
+        source = find_finished(root, stage, fp, files, exclude=self.run_dir.path)
+        if source is None:
+            return False
+        started = time.perf_counter()
+        for f in files:
+            with atomic_path(self.run_dir.file(f)) as tmp:
+                shutil.copyfile(source.file(f), tmp)
+        self.run_dir.mark_done(stage, fp, seconds=time.perf_counter() - started,
+                               reused_from=str(source.path))
+        return True
 
     def mark(self, stage: str, started: float) -> None:
         self.run_dir.mark_done(stage, self.fingerprint(stage),

@@ -19,7 +19,7 @@ from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pretrain import FINAL_MODEL_NAME
 from skilltree.rl.sac import load_trained_policy, policy_paths
-from skilltree.runs import RunDir
+from skilltree.runs import RunDir, find_finished
 
 
 def variants(cfg: Config) -> tuple[tuple[str, str], ...]:
@@ -107,16 +107,10 @@ def find_reusable_skills(cfg: Config) -> RunDir | None:
     dataset, seed and pretrain settings; the task plays no part), with its skill files."""
     if not cfg.reuse_skills:
         return None
-    root = Path(cfg.skill_cache if cfg.skill_cache is not None else cfg.runs_root)
-    fp, own = cfg.stage_fingerprint("pretrain"), Path(cfg.run_dir_path).resolve()
-    for pattern in ("*/pretrain.done.json", "*/*/pretrain.done.json", "*/*/*/pretrain.done.json"):
-        for marker in sorted(root.glob(pattern)):
-            candidate = RunDir(marker.parent)
-            if (candidate.path.resolve() != own and candidate.is_done("pretrain", fp)
-                    and all((candidate.checkpoints / f).exists() for f in SKILL_FILES)
-                    and candidate.file("pretrain.json").exists()):
-                return candidate
-    return None
+    root = cfg.skill_cache if cfg.skill_cache is not None else cfg.runs_root
+    return find_finished(root, "pretrain", cfg.stage_fingerprint("pretrain"),
+                         [f"checkpoints/{f}" for f in SKILL_FILES] + ["pretrain.json"],
+                         exclude=cfg.run_dir_path)
 
 
 def copy_skills(source: RunDir, run_dir: RunDir) -> None:
