@@ -34,6 +34,12 @@ def _subtask_names(n: int) -> list[str]:
     return [f"subtask_{j}" for j in range(n)]
 
 
+Policy = Callable[[np.ndarray, int, slice], np.ndarray]
+"""`policy(obs, t, rows) -> actions`: the (len(rows), act_dim) actions at step t of the
+demonstrations `rows` (a slice into the list given to `closed_loop_replay`), from their envs'
+current observations."""
+
+
 @torch.no_grad()
 def closed_loop_check(
     skill_model: SkillModel,
@@ -44,14 +50,10 @@ def closed_loop_check(
     """Re-execute demonstrations as skill sequences and count the subtasks done again.
 
     For each demonstration (T actions): encode the consecutive windows t = 0, h, 2h, ... (the last,
-    partial one is encoded from the window ending at T), reset an env to the demonstration's first
-    state (`reset_to_observations`), and run the decoder for T steps, switching skill every h
-    steps, all demonstrations batched. The demonstration's own completions come from replaying
-    its recorded actions open loop from the same start state. Reported: the fraction of
-    (demonstration, subtask) completions that the skill replay also achieves (within the
-    demonstration's length), overall, per subtask and by the position of the subtask in the
-    demonstration's completion order; the fraction of demonstrations fully reproduced; extra
-    completions; the number of distinct skills the demonstrations were encoded with.
+    partial one is encoded from the window ending at T), then run the decoder from the
+    demonstration's first state for T steps, switching skill every h steps, all demonstrations
+    batched, and score it with `closed_loop_replay`, whose report this is, plus the number of
+    distinct skills the demonstrations were encoded with (`skills_used`).
 
     `env_factory(num_envs, max_episode_steps)` must return a batched env with
     `reset_to_observations(obs)`, `step(actions) -> (obs, r, term, trunc, info)` and
@@ -63,8 +65,6 @@ def closed_loop_check(
         raise DatasetError(f"closed_loop_check: no episode with at least h={h} actions")
     n = len(demos)
     lengths = np.array([ep.length for ep in demos])
-    t_max = int(lengths.max())
-    make_env = env_factory or _default_env_factory
 
     # Skill index of every executed segment j of every demo, encoded in one batch.
     n_seg = (lengths + h - 1) // h
@@ -85,12 +85,51 @@ def closed_loop_check(
     seg_pos = np.concatenate([np.arange(s) for s in n_seg])
     table[torch.from_numpy(owners), torch.from_numpy(seg_pos)] = seg_idx
 
+    def skills(obs: np.ndarray, t: int, rows: slice) -> np.ndarray:
+        z = skill_model.codebook[table[rows, min(t // h, table.shape[1] - 1)]]
+        return skill_model.decode(torch.from_numpy(np.asarray(obs, dtype=np.float32)), z).numpy()
+
+    try:
+        report = closed_loop_replay(demos, skills, env_factory, subtask_names)
+    finally:
+        skill_model.train(was_training)
+    return report | {"skills_used": int(torch.unique(seg_idx).numel())}
+
+
+def closed_loop_replay(
+    episodes: Sequence[Episode],
+    policy: Policy,
+    env_factory: Callable[[int, int], Any] | None = None,
+    subtask_names: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """Run `policy` from each demonstration's first state for its length; count the subtasks
+    it completes again.
+
+    Each env is reset to the demonstration's first state (`reset_to_observations`), all
+    demonstrations batched. The demonstration's own completions come from replaying its
+    recorded actions open loop from the same start state. Reported: the fraction of
+    (demonstration, subtask) completions that the policy also achieves (within the
+    demonstration's length), overall, per subtask and by the position of the subtask in the
+    demonstration's completion order; the fraction of demonstrations fully reproduced; extra
+    completions. Any policy is scored the same way, so a skill decoder and a reference policy
+    (e.g. one told the expert's labels) are measured by one protocol.
+
+    `env_factory` as in `closed_loop_check`.
+    """
+    demos = [ep for ep in episodes if ep.length > 0]
+    if not demos:
+        raise DatasetError("closed_loop_replay: no episode with at least one action")
+    n = len(demos)
+    lengths = np.array([ep.length for ep in demos])
+    t_max = int(lengths.max())
+    make_env = env_factory or _default_env_factory
+
     first_obs = np.stack([ep.observations[0] for ep in demos]).astype(np.float32)
     padded_actions = np.zeros((n, t_max, demos[0].actions.shape[1]), dtype=np.float32)
     for i, ep in enumerate(demos):
         padded_actions[i, : ep.length] = ep.actions
 
-    def run(policy: Callable[[np.ndarray, int, slice], np.ndarray]) -> np.ndarray:
+    def run(act: Policy) -> np.ndarray:
         """(N, S) step at which each subtask was first completed within the demo's length, or
         -1 if it was not; demos in batches of at most MAX_ENVS envs, each closed after use."""
         parts = []
@@ -102,7 +141,7 @@ def closed_loop_check(
                 obs = env.reset_to_observations(first_obs[rows])
                 first = None
                 for t in range(steps):
-                    obs, _, _, _, info = env.step(policy(obs, t, rows))
+                    obs, _, _, _, info = env.step(act(obs, t, rows))
                     done = np.asarray(info["subtask_done"], dtype=bool)
                     if first is None:
                         first = np.full(done.shape, -1, dtype=np.int64)
@@ -113,46 +152,40 @@ def closed_loop_check(
             parts.append(first)
         return np.concatenate(parts)
 
-    def skills(obs: np.ndarray, t: int, rows: slice) -> np.ndarray:
-        z = skill_model.codebook[table[rows, min(t // h, table.shape[1] - 1)]]
-        return skill_model.decode(torch.from_numpy(np.asarray(obs, dtype=np.float32)), z).numpy()
-
     demo_first = run(lambda obs, t, rows: padded_actions[rows, t])
-    skill_first = run(skills)
-    skill_model.train(was_training)
-    demo_done, skill_done = demo_first >= 0, skill_first >= 0
+    policy_first = run(policy)
+    demo_done, policy_done = demo_first >= 0, policy_first >= 0
 
     # Rate by position in the demonstration's own completion order: a failed early subtask
-    # leaves later skills acting from states the demonstration never visited.
+    # leaves the later steps acting from states the demonstration never visited.
     order = np.argsort(np.where(demo_done, demo_first, np.iinfo(np.int64).max), axis=1)
     by_order = []
     for r in range(min(order.shape[1], int(demo_done.sum(1).max(initial=0)))):
         j = order[:, r]
         has = demo_done[np.arange(n), j]
-        by_order.append(float(skill_done[np.arange(n), j][has].mean()) if has.any() else None)
+        by_order.append(float(policy_done[np.arange(n), j][has].mean()) if has.any() else None)
 
     names = list(subtask_names) if subtask_names is not None else _subtask_names(demo_done.shape[1])
     wanted = demo_done.sum()
-    hit = (demo_done & skill_done).sum()
+    hit = (demo_done & policy_done).sum()
     per_subtask = {
         name: {
             "demos": int(demo_done[:, j].sum()),
-            "reproduced": int((demo_done & skill_done)[:, j].sum()),
-            "rate": float((demo_done & skill_done)[:, j].sum() / demo_done[:, j].sum())
+            "reproduced": int((demo_done & policy_done)[:, j].sum()),
+            "rate": float((demo_done & policy_done)[:, j].sum() / demo_done[:, j].sum())
             if demo_done[:, j].any()
             else None,
         }
         for j, name in enumerate(names)
     }
-    full = np.all(skill_done | ~demo_done, axis=1)[demo_done.any(1)]  # 0 of 0 is no success
+    full = np.all(policy_done | ~demo_done, axis=1)[demo_done.any(1)]  # 0 of 0 is no success
     return {
         "episodes": n,
         "demo_completions": int(wanted),
         "reproduced_completions": int(hit),
         "reproduction_rate": float(hit / wanted) if wanted else None,
         "episodes_fully_reproduced": float(full.mean()) if full.size else None,
-        "extra_completions": int((skill_done & ~demo_done).sum()),
+        "extra_completions": int((policy_done & ~demo_done).sum()),
         "per_subtask": per_subtask,
         "rate_by_completion_order": by_order,
-        "skills_used": int(torch.unique(seg_idx).numel()),
     }

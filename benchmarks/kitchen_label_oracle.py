@@ -1,0 +1,219 @@
+"""The label oracle on Franka Kitchen: how much of held-out play a policy told the expert's
+subtask reproduces in closed loop, against the same policy told nothing.
+
+    python benchmarks/kitchen_label_oracle.py --episodes 660 --held-out 90 --seed 0 --out DIR
+        [--train-episodes N] [--demos N] [--steps N] [--batch-size N] [--lr LR]
+
+The play data is the project's own (`skilltree collect --env kitchen-mkbl`, reused when a dataset
+with the same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
+them (`split_by_trajectory`, seed --seed), so with `--pretrain.val-fraction` equal to
+held-out / episodes and the same seed, `skilltree pretrain` holds out the same demonstrations.
+Two plain 2 x 256 MLP behaviour-cloning policies are fitted on the training trajectories: one
+given (observation, one-hot of the expert's label at that step, idle included), one given the
+observation alone. Both are then scored by Stage 1's closed-loop protocol
+(`skilltree.pretrain.closed_loop_replay`) on the held-out demonstrations, the labelled policy told
+the demonstration's label at each step. A code that carried the subtask should approach the
+labelled policy. Writes DIR/label_oracle.json (sizes, phase wall times, held-out action R^2,
+the two closed-loop reports) and prints a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from skilltree.baselines.spirl import ObsNormalizer  # noqa: E402
+from skilltree.collect import collect  # noqa: E402
+from skilltree.config.collect import CollectConfig  # noqa: E402
+from skilltree.config.presets import PRESETS  # noqa: E402
+from skilltree.data.episode import Episode  # noqa: E402
+from skilltree.data.windows import split_by_trajectory  # noqa: E402
+from skilltree.envs.factory import load_play_data, make_env  # noqa: E402
+from skilltree.io import write_json  # noqa: E402
+from skilltree.pretrain import closed_loop_replay  # noqa: E402
+from skilltree.rl.critic import mlp  # noqa: E402
+from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
+from skilltree.threads import torch_threads  # noqa: E402
+
+PRESET = PRESETS["kitchen-mkbl"]
+ARM_JOINTS = 7
+"""Action dims 0-6 are the arm's joint velocities, 7-8 the fingers."""
+
+
+def label_one_hot(labels: np.ndarray, num_subtasks: int) -> np.ndarray:
+    """(T, S + 1) one-hot of expert labels in -1..S-1 (the last column is idle, -1)."""
+    out = np.zeros((labels.shape[0], num_subtasks + 1), dtype=np.float32)
+    out[np.arange(labels.shape[0]), np.where(labels < 0, num_subtasks, labels)] = 1.0
+    return out
+
+
+class BCPolicy(torch.nn.Module):
+    """tanh(MLP([normalised obs, optional label one-hot])): a deterministic BC policy."""
+
+    def __init__(self, normalizer: ObsNormalizer, extra_dim: int, act_dim: int, hidden: int,
+                 layers: int):
+        super().__init__()
+        self.normalizer = normalizer
+        self.net = mlp(normalizer.mean.shape[0] + extra_dim, hidden, layers, act_dim)
+
+    def forward(self, obs: np.ndarray | torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
+        x = self.normalizer(obs)
+        if extra is not None:
+            x = torch.cat([x, extra], dim=-1)
+        return torch.tanh(self.net(x))
+
+
+def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: argparse.Namespace
+           ) -> tuple[BCPolicy, list[float]]:
+    """Mean-squared-error BC on (obs, extra) -> clipped action, Adam with a cosine schedule."""
+    torch.manual_seed(args.seed)
+    normalizer = ObsNormalizer(obs.shape[1]).fit(obs)
+    policy = BCPolicy(normalizer, 0 if extra is None else extra.shape[1], act.shape[1],
+                      args.hidden, args.layers)
+    opt = torch.optim.Adam(policy.net.parameters(), lr=args.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=0.05 * args.lr)
+    x = torch.from_numpy(obs)
+    e = None if extra is None else torch.from_numpy(extra)
+    y = torch.from_numpy(np.clip(act, -1.0, 1.0))
+    rng = np.random.default_rng(args.seed + 1)
+    losses, running = [], 0.0
+    for step in range(args.steps):
+        idx = torch.from_numpy(rng.integers(0, len(y), size=args.batch_size))
+        loss = torch.nn.functional.mse_loss(policy(x[idx], None if e is None else e[idx]), y[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running += float(loss.detach())
+        if (step + 1) % 1000 == 0:
+            losses.append(running / 1000)
+            running = 0.0
+    return policy.eval(), losses
+
+
+def steps_of(episodes: Sequence[Episode], num_subtasks: int
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (s_t, a_t, one-hot label_t) of the episodes."""
+    obs = np.concatenate([ep.observations[:-1] for ep in episodes]).astype(np.float32)
+    act = np.concatenate([ep.actions for ep in episodes]).astype(np.float32)
+    lab = np.concatenate([label_one_hot(ep.subtasks, num_subtasks) for ep in episodes])
+    return obs, act, lab
+
+
+@torch.no_grad()
+def action_r2(policy: BCPolicy, obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None
+              ) -> dict[str, float]:
+    """Held-out R^2 of the predicted actions (mean over dims), arm joints and fingers apart."""
+    pred = policy(obs, None if extra is None else torch.from_numpy(extra)).numpy()
+    target = np.clip(act, -1.0, 1.0)
+    sse = ((pred - target) ** 2).sum(0)
+    sst = ((target - target.mean(0)) ** 2).sum(0)
+    r2 = 1.0 - sse / np.maximum(sst, 1e-12)
+    return {"arm": float(r2[:ARM_JOINTS].mean()), "fingers": float(r2[ARM_JOINTS:].mean()),
+            "mse": float(((pred - target) ** 2).mean())}
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(prog="python benchmarks/kitchen_label_oracle.py")
+    parser.add_argument("--episodes", type=int, default=660,
+                        help="play trajectories collected (`skilltree collect`, reused if present)")
+    parser.add_argument("--data-seed", type=int, default=0, help="seed of the demonstrator")
+    parser.add_argument("--collect-workers", type=int, default=None,
+                        help="processes generating the play data if it is missing")
+    parser.add_argument("--held-out", type=int, default=90,
+                        help="whole trajectories held out (Stage 1's split, seed --seed)")
+    parser.add_argument("--train-episodes", type=int, default=None,
+                        help="fit on only the first N training trajectories (default: all)")
+    parser.add_argument("--demos", type=int, default=None,
+                        help="score only the first N held-out demonstrations (default: all)")
+    parser.add_argument("--steps", type=int, default=20000, help="BC gradient steps")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--hidden", type=int, default=256)
+    parser.add_argument("--layers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    timings: dict[str, float] = {}
+    subtasks = list(FAMILY_SUBTASKS[PRESET.family])
+    s = len(subtasks)
+
+    t0 = time.perf_counter()
+    info = collect(CollectConfig(episodes=args.episodes, seed=args.data_seed,
+                                 workers=args.collect_workers), PRESET.family, progress=False)
+    data = load_play_data(PRESET, info["dataset_id"])
+    timings["data_s"] = time.perf_counter() - t0
+    fraction = args.held_out / len(data.episodes)
+    train, held_out = split_by_trajectory(data.episodes, fraction, args.seed)
+    train = train[: args.train_episodes] if args.train_episodes is not None else train
+    demos = held_out[: args.demos] if args.demos is not None else held_out
+    obs, act, lab = steps_of(train, s)
+    v_obs, v_act, v_lab = steps_of(held_out, s)
+
+    policies: dict[str, BCPolicy] = {}
+    result: dict[str, Any] = {
+        "dataset_id": info["dataset_id"],
+        "dataset_generated": not info["skipped"],
+        "val_fraction": fraction,
+        "sizes": {"play_trajectories": len(data.episodes), "train_trajectories": len(train),
+                  "train_steps": int(len(act)), "held_out_trajectories": len(held_out),
+                  "demos_scored": len(demos)},
+        "bc": {"hidden": args.hidden, "layers": args.layers, "steps": args.steps,
+               "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed},
+        "action_r2": {}, "train_loss_per_1000": {}, "closed_loop": {},
+    }
+    with torch_threads(1):
+        for name, extra, v_extra in (("label", lab, v_lab), ("no_label", None, None)):
+            t0 = time.perf_counter()
+            policies[name], result["train_loss_per_1000"][name] = fit_bc(obs, act, extra, args)
+            timings[f"fit_{name}_s"] = time.perf_counter() - t0
+            result["action_r2"][name] = action_r2(policies[name], v_obs, v_act, v_extra)
+            print(f"fit {name}: {timings[f'fit_{name}_s']:.0f} s, held-out action R^2 "
+                  f"{result['action_r2'][name]}", flush=True)
+
+        lengths = np.array([ep.length for ep in demos])
+        labels = np.stack([label_one_hot(np.pad(ep.subtasks, (0, lengths.max() - ep.length),
+                                                mode="edge"), s) for ep in demos])
+
+        def act_with(name: str) -> Any:
+            policy = policies[name]
+
+            def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
+                extra = torch.from_numpy(labels[rows, t]) if name == "label" else None
+                with torch.no_grad():
+                    return policy(np.asarray(obs_now, dtype=np.float32), extra).numpy()
+            return run
+
+        def factory(n: int, steps: int) -> Any:
+            return make_env(PRESET, n, args.seed, play=True, max_episode_steps=steps)
+
+        for name in policies:
+            t0 = time.perf_counter()
+            result["closed_loop"][name] = closed_loop_replay(
+                demos, act_with(name), env_factory=factory, subtask_names=subtasks)
+            timings[f"closed_loop_{name}_s"] = time.perf_counter() - t0
+            report = result["closed_loop"][name]
+            print(f"closed loop {name}: {report['reproduction_rate']:.3f} "
+                  f"({report['reproduced_completions']}/{report['demo_completions']}), by "
+                  f"position {report['rate_by_completion_order']}, "
+                  f"{timings[f'closed_loop_{name}_s']:.0f} s", flush=True)
+    result["timings_s"] = timings
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / "label_oracle.json", result)
+    print(json.dumps({k: result[k] for k in ("sizes", "action_r2", "timings_s")}, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()
