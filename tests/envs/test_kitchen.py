@@ -20,6 +20,7 @@ from skilltree.envs.franka import (  # noqa: E402
     episode_seed,
     generate_kitchen_play_episodes,
     plan_subtask,
+    run_play_episode,
     sample_play_subtasks,
     track_plan,
 )
@@ -354,6 +355,18 @@ def test_episode_seeds_are_per_episode_and_attempt():
     seeds = {episode_seed(7, i, a) for i in range(20) for a in range(3)}
     assert len(seeds) == 60 and episode_seed(7, 4, 1) == episode_seed(7, 4, 1)
     assert episode_seed(7, 0) != episode_seed(8, 0)
+
+
+def test_play_data_past_a_soft_joint_limit_fits_the_play_env():
+    # Episode 37 of the seed-0 play data pushes the top-burner knob to 0.1023 rad, past its
+    # joint range [-1.57, 0] by more than the 0.1 the bounds once allowed.
+    episode = run_play_episode(episode_seed(0, 37, 0)).episode
+    env = FrankaKitchenEnv(tasks=())
+    low, high = env.observation_space.low, env.observation_space.high
+    env.close()
+    knob = NAMED_FEATURES.index("top_right_knob_angle")
+    assert episode.observations[:, knob].max() > 0.1
+    assert ((episode.observations >= low) & (episode.observations <= high)).all()
 
 
 @pytest.fixture(scope="module")

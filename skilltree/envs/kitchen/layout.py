@@ -107,10 +107,16 @@ def observation_from_raw(
     raise ValueError(f"unknown obs_layout '{obs_layout}'; valid: {', '.join(OBS_LAYOUTS)}")
 
 
+JOINT_RANGE_MARGIN = 0.25
+"""How far `feature_bounds` widens every hinge / slide joint range: MuJoCo's joint limits are
+soft, so a pushed joint passes its limit, and observations are noisy (docs/design.md, "Franka
+Kitchen: horizon, experts and data")."""
+
+
 def feature_bounds(model: mujoco.MjModel, obs_layout: str) -> tuple[np.ndarray, np.ndarray]:
-    """Loose physical bounds: joint ranges widened by 0.1 (limits are soft and observations are
-    noisy), +-100 for velocities, +-5 m for the kettle position, +-1.5 for its quaternion and
-    +-2 for the constant goal values."""
+    """Loose physical bounds: joint ranges widened by JOINT_RANGE_MARGIN, +-100 for velocities,
+    +-5 m for the kettle position, +-1.5 for its quaternion and +-2 for the constant goal
+    values."""
     lo_q = np.empty(30)
     hi_q = np.empty(30)
     for j in range(model.njnt):
@@ -119,7 +125,8 @@ def feature_bounds(model: mujoco.MjModel, obs_layout: str) -> tuple[np.ndarray, 
             lo_q[adr : adr + 3], hi_q[adr : adr + 3] = -5.0, 5.0
             lo_q[adr + 3 : adr + 7], hi_q[adr + 3 : adr + 7] = -1.5, 1.5
         else:
-            lo_q[adr], hi_q[adr] = model.jnt_range[j, 0] - 0.1, model.jnt_range[j, 1] + 0.1
+            lo_q[adr], hi_q[adr] = (model.jnt_range[j, 0] - JOINT_RANGE_MARGIN,
+                                    model.jnt_range[j, 1] + JOINT_RANGE_MARGIN)
     vel = np.full(9, 100.0)
     if obs_layout == "named":
         low = np.concatenate([lo_q[:9], -vel, lo_q[9:]])
