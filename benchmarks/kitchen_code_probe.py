@@ -8,11 +8,14 @@ fitted on windows of Stage 1's training trajectories and scored on windows of it
 ones. Windows are the non-overlapping h-step windows t = 0, h, 2h, ... (as the explain stage's
 skill x subtask counts); a window's label is the expert's majority label over its h steps
 (windows that are idle throughout are dropped). Reported: codebook usage and perplexity of the
-held-out windows; normalised mutual information between code and label; and the held-out
+held-out windows; normalised mutual information between code and label (and, for comparison,
+the expert's phase and whether the fingers open); and the held-out
 accuracy of a multinomial logistic regression predicting the label from (a) the code index
 one-hot, (b) the encoder's pre-quantisation output z_e, (c) the window's first observation,
 (d) the observation with the code one-hot, (e) the encoder's input (the window's h states and
-actions, flattened), against always predicting the most frequent label. Also the per-dimension
+actions, flattened), against always predicting the most frequent label, on all held-out windows
+and on the first window of each label's stretch (where the next subtask is chosen, and the state
+alone says least about it). Also the per-dimension
 standard deviation of the training actions (the encoder sees them unnormalised). Writes
 DIR/code_probe.json and prints a summary.
 """
@@ -49,11 +52,15 @@ from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 
 
 def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """(B, h + 1, obs) states, (B, h, act) actions and (B,) majority expert label of every
-    non-overlapping window t = 0, h, 2h, ... that is not idle throughout."""
-    obs_w, act_w, lab = [], [], []
+    non-overlapping window t = 0, h, 2h, ... that is not idle throughout; and per window its
+    majority expert phase, whether it is the first window of its label's stretch (the episode's
+    first, or its label differs from the previous kept window's), and the sign of its mean
+    finger action (the gripper closing or opening)."""
+    obs_w, act_w, lab, phase, first, grip = [], [], [], [], [], []
     for ep in episodes:
+        previous = None
         for t in range(0, ep.length - h + 1, h):
             labels = ep.subtasks[t : t + h]
             valid = labels[labels >= 0]
@@ -62,8 +69,14 @@ def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int
             obs_w.append(ep.observations[t : t + h + 1])
             act_w.append(ep.actions[t : t + h])
             lab.append(int(np.bincount(valid, minlength=num_subtasks).argmax()))
+            phase.append(int(np.bincount(ep.extras["phase"][t : t + h]).argmax()))
+            first.append(lab[-1] != previous)
+            grip.append(int(ep.actions[t : t + h, 7:].mean() > 0))
+            previous = lab[-1]
+    extra = {"phase": np.asarray(phase), "first": np.asarray(first, dtype=bool),
+             "gripper_open": np.asarray(grip)}
     return (np.stack(obs_w).astype(np.float32), np.stack(act_w).astype(np.float32),
-            np.asarray(lab, dtype=np.int64))
+            np.asarray(lab, dtype=np.int64), extra)
 
 
 @torch.no_grad()
@@ -82,14 +95,17 @@ def features(model: SkillModel, obs_w: np.ndarray, act_w: np.ndarray) -> dict[st
             "encoder_input": window, "_idx": idx}
 
 
-def probe(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, max_iter: int,
-          seed: int) -> dict[str, float]:
-    """Standardised multinomial logistic regression: train and held-out accuracy."""
+def probe(x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray, v_first: np.ndarray,
+          max_iter: int, seed: int) -> dict[str, float]:
+    """Standardised multinomial logistic regression: train and held-out accuracy, and the
+    held-out accuracy on the first windows of each label's stretch alone."""
     scaler = StandardScaler().fit(x)
     clf = LogisticRegression(max_iter=max_iter, random_state=seed)
     clf.fit(scaler.transform(x), y)
+    pred = clf.predict(scaler.transform(vx))
     return {"train_acc": float(clf.score(scaler.transform(x), y)),
-            "held_out_acc": float(clf.score(scaler.transform(vx), vy))}
+            "held_out_acc": float((pred == vy).mean()),
+            "held_out_acc_first_windows": float((pred == vy)[v_first].mean())}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -110,8 +126,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     model = load_skill_model(run_dir)
     h, k = model.config.horizon, model.config.num_skills
 
-    obs_w, act_w, y = labelled_windows(train, h, s)
-    v_obs_w, v_act_w, vy = labelled_windows(held_out, h, s)
+    obs_w, act_w, y, _ = labelled_windows(train, h, s)
+    v_obs_w, v_act_w, vy, v_extra = labelled_windows(held_out, h, s)
     tr, va = features(model, obs_w, act_w), features(model, v_obs_w, v_act_w)
     counts = vq.code_counts(torch.from_numpy(va["_idx"]), k).numpy()
     joint = np.zeros((k, s), dtype=np.int64)
@@ -129,15 +145,26 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "held_out_code_counts": counts.tolist(),
         "held_out_code_x_label": {"rows": "code", "columns": subtasks, "counts": joint.tolist()},
         "held_out_label_counts": np.bincount(vy, minlength=s).tolist(),
-        "nmi_code_label_held_out": float(normalized_mutual_info_score(vy, va["_idx"])),
+        "held_out_first_windows": int(v_extra["first"].sum()),
+        "nmi_code_held_out": {
+            "subtask": float(normalized_mutual_info_score(vy, va["_idx"])),
+            "phase": float(normalized_mutual_info_score(v_extra["phase"], va["_idx"])),
+            "gripper_open": float(normalized_mutual_info_score(v_extra["gripper_open"],
+                                                               va["_idx"])),
+            "subtask_first_windows": float(normalized_mutual_info_score(
+                vy[v_extra["first"]], va["_idx"][v_extra["first"]])),
+        },
         "majority_label_acc_held_out": float((vy == majority).mean()),
+        "majority_label_acc_held_out_first_windows": float(
+            (vy[v_extra["first"]] == majority).mean()),
         "train_action_std": np.clip(np.concatenate([ep.actions for ep in train]), -1, 1)
         .std(0).tolist(),
         "probes": {},
     }
     for name in ("code_index", "z_e", "observation", "observation+code", "encoder_input"):
         t0 = time.perf_counter()
-        result["probes"][name] = probe(tr[name], y, va[name], vy, args.max_iter, args.seed)
+        result["probes"][name] = probe(tr[name], y, va[name], vy, v_extra["first"],
+                                       args.max_iter, args.seed)
         result["probes"][name]["seconds"] = time.perf_counter() - t0
         print(f"probe {name}: {result['probes'][name]}", flush=True)
     result["wall_time_s"] = time.perf_counter() - started
