@@ -3,6 +3,7 @@ subtask reproduces in closed loop, against the same policy told nothing.
 
     python benchmarks/kitchen_label_oracle.py --episodes 660 --held-out 90 --seed 0 --out DIR
         [--train-episodes N] [--demos N] [--steps N] [--batch-size N] [--lr LR]
+        [--label-every H] [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env kitchen-mkbl`, reused when a dataset
 with the same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -12,9 +13,10 @@ Two plain 2 x 256 MLP behaviour-cloning policies are fitted on the training traj
 given (observation, one-hot of the expert's label at that step, idle included), one given the
 observation alone. Both are then scored by Stage 1's closed-loop protocol
 (`skilltree.pretrain.closed_loop_replay`) on the held-out demonstrations, the labelled policy told
-the demonstration's label at each step. A code that carried the subtask should approach the
-labelled policy. Writes DIR/label_oracle.json (sizes, phase wall times, held-out action R^2,
-the two closed-loop reports) and prints a summary.
+the demonstration's label at each step (or, with --label-every h, the majority label of each
+h-step segment, as a code is chosen per segment). A code that carried the subtask should
+approach the labelled policy. Writes DIR/label_oracle.json (sizes, phase wall times, held-out
+action R^2, the closed-loop reports) and prints a summary.
 """
 
 from __future__ import annotations
@@ -102,6 +104,19 @@ def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: arg
     return policy.eval(), losses
 
 
+def window_labels(labels: np.ndarray, every: int) -> np.ndarray:
+    """Each step's label replaced by the majority label of its h-step segment, the segments as
+    `closed_loop_check` executes skills (t = 0, h, 2h, ...; the last, partial one taken from the
+    window ending at T): what a perfect code chosen per segment could say."""
+    length = labels.shape[0]
+    out = labels.copy()
+    for lo in range(0, length, every):
+        start = max(0, min(lo, length - every))
+        votes = np.bincount(labels[start : start + every] + 1)
+        out[lo : lo + every] = int(votes.argmax()) - 1
+    return out
+
+
 def steps_of(episodes: Sequence[Episode], num_subtasks: int
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (s_t, a_t, one-hot label_t) of the episodes."""
@@ -142,6 +157,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--hidden", type=int, default=256)
     parser.add_argument("--layers", type=int, default=2)
+    parser.add_argument("--label-every", type=int, default=1,
+                        help="in closed loop, tell the labelled policy the majority label of "
+                             "each segment of this many steps (default 1: every step's label)")
+    parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
+                        default=["label", "no_label"], help="which policies to fit and score")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
@@ -171,10 +191,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                   "demos_scored": len(demos)},
         "bc": {"hidden": args.hidden, "layers": args.layers, "steps": args.steps,
                "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed},
+        "label_every": args.label_every,
         "action_r2": {}, "train_loss_per_1000": {}, "closed_loop": {},
     }
     with torch_threads(1):
         for name, extra, v_extra in (("label", lab, v_lab), ("no_label", None, None)):
+            if name not in args.policies:
+                continue
             t0 = time.perf_counter()
             policies[name], result["train_loss_per_1000"][name] = fit_bc(obs, act, extra, args)
             timings[f"fit_{name}_s"] = time.perf_counter() - t0
@@ -183,8 +206,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                   f"{result['action_r2'][name]}", flush=True)
 
         lengths = np.array([ep.length for ep in demos])
-        labels = np.stack([label_one_hot(np.pad(ep.subtasks, (0, lengths.max() - ep.length),
-                                                mode="edge"), s) for ep in demos])
+        labels = np.stack([label_one_hot(np.pad(window_labels(ep.subtasks, args.label_every),
+                                                (0, lengths.max() - ep.length), mode="edge"), s)
+                           for ep in demos])
 
         def act_with(name: str) -> Any:
             policy = policies[name]
