@@ -50,6 +50,12 @@ class Cell:
     def key(self) -> tuple[str, str, int]:
         return (self.env, self.method, self.seed)
 
+    @property
+    def place(self) -> tuple[Path, str, str, int]:
+        """The key within its sweep's directory: cells of several sweeps (a search's trials)
+        can share one pool, and `needs` stay within each sweep."""
+        return (self.run_dir.parent, self.env, self.method, self.seed)
+
 
 @dataclass(frozen=True)
 class CellOutcome:
@@ -153,9 +159,10 @@ def next_ready(queue: list[Cell], in_flight: Sequence[Cell]) -> Cell | None:
     """Pop the first queued cell none of whose `needs` is still queued or in flight; None if
     all wait for cells in flight. With nothing in flight (only a cycle of `needs` can leave
     every queued cell waiting) the first queued cell runs, so a sweep always progresses."""
-    waiting = {c.key for c in queue} | {c.key for c in in_flight}
+    waiting = {c.place for c in queue} | {c.place for c in in_flight}
     for i, cell in enumerate(queue):
-        if not any((cell.env, need, cell.seed) in waiting for need in cell.needs):
+        if not any((cell.run_dir.parent, cell.env, need, cell.seed) in waiting
+                   for need in cell.needs):
             return queue.pop(i)
     return queue.pop(0) if queue and not in_flight else None
 

@@ -64,41 +64,63 @@ def _prepare_inputs(cells: Sequence[Cell], methods: Mapping[str, MethodSpec],
 def run_sweep(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = None
               ) -> dict[str, Any]:
     """Run every unfinished cell, then aggregate all finished ones; return the root results."""
+    return run_sweeps([sweep], methods)[0]
+
+
+def run_sweeps(sweeps: Sequence[SweepConfig], methods: Mapping[str, MethodSpec] | None = None
+               ) -> list[dict[str, Any]]:
+    """`run_sweep` for several sweeps at once (a search's trials): their unfinished cells share
+    one pool, sized and placed by the first sweep's backend settings, so no worker idles while
+    another trial has work; then each sweep is reported on its own."""
     started = time.perf_counter()
     methods = METHODS if methods is None else methods
-    cells = plan_cells(sweep, methods)
-    sweep.root.mkdir(parents=True, exist_ok=True)
-    write_json(sweep.root / "sweep.json", sweep.to_dict())
-    outcomes: dict[tuple[str, str, int], CellOutcome] = {}
+    plans = [plan_cells(sweep, methods) for sweep in sweeps]
+    outcomes: list[dict[tuple[str, str, int], CellOutcome]] = [{} for _ in sweeps]
+    owner: dict[Path, int] = {}
     todo = []
-    for cell in cells:
-        if is_cell_done(cell):
-            outcomes[cell.key] = _skipped_outcome(cell)
-        elif not sweep.aggregate_only:
-            todo.append(cell)
+    for i, (sweep, cells) in enumerate(zip(sweeps, plans, strict=True)):
+        sweep.root.mkdir(parents=True, exist_ok=True)
+        write_json(sweep.root / "sweep.json", sweep.to_dict())
+        for cell in cells:
+            owner[cell.run_dir] = i
+            if is_cell_done(cell):
+                outcomes[i][cell.key] = _skipped_outcome(cell)
+            elif not sweep.aggregate_only:
+                todo.append(cell)
     if todo:
-        counts = {"done": 0, "failed": 0}
-        with progress_bar("sweep", total=len(todo), enabled=sweep.progress) as bar:
-
-            def on_done(outcome: CellOutcome) -> None:
-                outcomes[(outcome.env, outcome.method, outcome.seed)] = outcome
-                counts[outcome.status] += 1
-                bar.update(advance=1, info=f"done {counts['done']}  failed {counts['failed']}"
-                           + (f"  last failure: {outcome.method}/seed{outcome.seed}"
-                              if counts["failed"] else ""))
-
-            ready = _prepare_inputs(todo, methods, on_done)
-            workers = max(1, min(sweep.workers or os.cpu_count() or 1, len(ready) or 1))
-            if ready and sweep.backend == "ray":
-                run_ray(ready, on_done, address=sweep.ray_address,
-                        num_cpus=sweep.workers or os.cpu_count(),
-                        cpus_per_cell=sweep.ray_cpus_per_cell)
-            elif ready:
-                run_local(ready, workers, on_done, start_method=sweep.start_method)
+        _run_cells(sweeps[0], todo, methods, outcomes, owner)
     wall = time.perf_counter() - started
-    report = write_report(sweep, cells, outcomes, methods, wall)
-    _print_summary(sweep, report)
-    return report
+    reports = []
+    for sweep, cells, done in zip(sweeps, plans, outcomes, strict=True):
+        report = write_report(sweep, cells, done, methods, wall)
+        _print_summary(sweep, report)
+        reports.append(report)
+    return reports
+
+
+def _run_cells(sweep: SweepConfig, todo: Sequence[Cell], methods: Mapping[str, MethodSpec],
+               outcomes: list[dict[tuple[str, str, int], CellOutcome]],
+               owner: Mapping[Path, int]) -> None:
+    """Prepare inputs and run `todo` on `sweep`'s backend, filing each outcome under its sweep."""
+    counts = {"done": 0, "failed": 0}
+    with progress_bar("sweep", total=len(todo), enabled=sweep.progress) as bar:
+
+        def on_done(outcome: CellOutcome) -> None:
+            outcomes[owner[Path(outcome.run_dir)]][
+                (outcome.env, outcome.method, outcome.seed)] = outcome
+            counts[outcome.status] += 1
+            bar.update(advance=1, info=f"done {counts['done']}  failed {counts['failed']}"
+                       + (f"  last failure: {outcome.method}/seed{outcome.seed}"
+                          if counts["failed"] else ""))
+
+        ready = _prepare_inputs(todo, methods, on_done)
+        workers = max(1, min(sweep.workers or os.cpu_count() or 1, len(ready) or 1))
+        if ready and sweep.backend == "ray":
+            run_ray(ready, on_done, address=sweep.ray_address,
+                    num_cpus=sweep.workers or os.cpu_count(),
+                    cpus_per_cell=sweep.ray_cpus_per_cell)
+        elif ready:
+            run_local(ready, workers, on_done, start_method=sweep.start_method)
 
 
 def _print_summary(sweep: SweepConfig, report: Mapping[str, Any]) -> None:

@@ -31,7 +31,7 @@ from skilltree.rl.loop import selection_score
 from skilltree.sweep.config import SweepConfig
 from skilltree.sweep.methods import METHODS, MethodSpec
 from skilltree.sweep.plan import is_cell_done, parse_overrides, plan_cells
-from skilltree.sweep.run import run_sweep
+from skilltree.sweep.run import run_sweeps
 
 SECTIONS: dict[str, str | None] = {
     "skilltree": "train",
@@ -111,8 +111,7 @@ def run_search(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
         plan_cells(sub, methods)
     sweep.root.mkdir(parents=True, exist_ok=True)
     write_json(sweep.root / "search.inputs.json", {"sweep": sweep.to_dict(), "trials": trials})
-    for sub in subs:
-        run_sweep(sub, methods)
+    run_sweeps(subs, methods)
     return write_search_report(sweep, trials, subs, methods)
 
 

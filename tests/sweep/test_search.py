@@ -93,3 +93,52 @@ def test_a_trial_with_an_unfinished_cell_has_no_mean_and_cannot_be_best() -> Non
                   {"trial": 1, "settings": {"policy_lr": 2}, "seeds": [0], "scores": [1.0],
                    "mean": 1.0, "best": True}]}}}
     assert "| m | n/a | **1.00** |" in search_markdown(result)
+
+
+@dataclass(frozen=True)
+class Staged:
+    """A fake cell that records when it started and ended in the `events` folder. Trial 0's
+    VQ-SPiRL cell waits (up to 20 s) for trial 1's SkillTree cell to start: it can only see it
+    if both trials' cells share one pool."""
+
+    events: str
+    suffix: str = ""
+
+    def __call__(self, cfg: Config) -> None:
+        import time
+        from pathlib import Path
+
+        path = cfg.run_dir_path
+        run_dir = RunDir(path.with_name(path.name + self.suffix)).create()
+        trial, name = run_dir.path.parent.parent.name, run_dir.path.name
+        events = Path(self.events)
+        (events / f"{trial}-{name}.start").write_text(str(time.time()))
+        if trial == "trial0" and name.endswith("-vq-spirl"):
+            deadline = time.time() + 20.0
+            while not (events / "trial1-seed0.start").exists() and time.time() < deadline:
+                time.sleep(0.05)
+        write_json(run_dir.file("train.json"), {"eval": {"soft": {"acs_mean": 1.0}}})
+        row = PolicyResult(name="Fake", acs_mean=1.0, acs_std=0.0, leaves=8,
+                           success={"a": 1.0}, length_mean=1.0, episodes=1)
+        write_json(run_dir.file("results.json"), {"rows": [row.to_dict()], "tasks": ["a"]})
+        (events / f"{trial}-{name}.end").write_text(str(time.time()))
+
+
+def test_a_searchs_trials_share_one_pool_and_needs_stay_within_a_trial(tmp_path) -> None:
+    events = tmp_path / "events"
+    events.mkdir()
+    methods = {"skilltree": MethodSpec(run=Staged(str(events)), suffix=""),
+               "vq-spirl": MethodSpec(run=Staged(str(events), "-vq-spirl"), suffix="-vq-spirl",
+                                      needs=("skilltree",))}
+    sweep = SweepConfig(name="search", methods=("skilltree", "vq-spirl"), seeds=(0,), budget="tiny",
+                        runs_root=tmp_path / "runs", workers=2, progress=False,
+                        grid=("policy_lr=3e-4,1e-3",))
+    run_search(sweep, methods)
+
+    def at(name: str) -> float:
+        return float((events / name).read_text())
+
+    # trial 1's SkillTree cell ran while trial 0's VQ-SPiRL one still ran (one pool, 2 workers)
+    assert at("trial1-seed0.start") < at("trial0-seed0-vq-spirl.end")
+    for trial in ("trial0", "trial1"):  # each trial's VQ-SPiRL waited for its own SkillTree
+        assert at(f"{trial}-seed0-vq-spirl.start") >= at(f"{trial}-seed0.end")
