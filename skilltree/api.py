@@ -33,6 +33,7 @@ from skilltree.pipeline.artifacts import policy, row_name, skill_model, stored_t
 from skilltree.pipeline.stages import evaluate_run, run_policies
 from skilltree.rl.rollout import Selector
 from skilltree.runs import RunDir
+from skilltree.threads import torch_threads
 
 POLICIES: dict[str, str] = {
     "prior": "Prior (reference)",
@@ -269,7 +270,8 @@ class Run:
                                        episodes=ecfg.episodes if episodes is None else episodes,
                                        seed_offset=(ecfg.seed_offset if seed_offset is None
                                                     else seed_offset)))
-        rows = evaluate_run(cfg, self.run_dir)
+        with torch_threads(1):  # as the pipeline's stages run: small batches, one thread is fastest
+            rows = evaluate_run(cfg, self.run_dir)
         return Results(env=cfg.preset.env_id, tasks=tuple(cfg.preset.tasks), seed=cfg.seed,
                        episodes=cfg.evaluate.episodes, rows=tuple(rows))
 
