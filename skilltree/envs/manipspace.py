@@ -22,7 +22,7 @@ action: 5 values in [-1, 1], end-effector displacement x, y, z of up to 5 cm, ya
   closed-loop check (the gripper's passive linkage, absent from the observation, comes from a
   free-space closing table).
 
-`BatchedTaskEnv` puts N such envs behind the project's batched-env protocol (as
+`BatchedTaskEnv` puts N such envs behind the project's batched-env protocol (`LoopedBatchEnv`, as
 `BatchedMiniKitchen` / `BatchedKitchenEnv`).
 """
 
@@ -38,6 +38,7 @@ import numpy as np
 from gymnasium import spaces
 from ogbench.manipspace import lie
 
+from skilltree.envs.looped import LoopedBatchEnv
 from skilltree.envs.tasks import OrderedTaskTracker
 from skilltree.errors import SkillTreeError
 
@@ -412,13 +413,8 @@ def _mat_to_quat(xmat: np.ndarray) -> np.ndarray:
     return quat
 
 
-class BatchedTaskEnv:
-    """N envs of one family behind the project's batched-env protocol (as
-    `BatchedMiniKitchen`): `reset(seed, mask)`, `step(actions)` with array infos, no auto-reset,
-    `reset_to_observations(obs, mask)`, `get_state() / set_state(state)`.
-
-    MuJoCo steps one simulation at a time, so this is a loop, not a vectorised core.
-    """
+class BatchedTaskEnv(LoopedBatchEnv):
+    """N envs of one family (each made by `make`) behind the batched-env protocol."""
 
     def __init__(
         self,
@@ -428,86 +424,4 @@ class BatchedTaskEnv:
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.envs = [make() for _ in range(num_envs)]
-        first = self.envs[0]
-        self.num_envs = int(num_envs)
-        self.tasks = first.tasks
-        self.subtasks = first.subtasks
-        self.feature_names = first.feature_names
-        self.obs_dim = len(self.feature_names)
-        self.act_dim = ACTION_DIM
-        self._rng = np.random.default_rng(seed)
-        self._obs = np.zeros((num_envs, self.obs_dim), dtype=np.float32)
-
-    def _rows(self, mask: np.ndarray | None) -> np.ndarray:
-        if mask is None:
-            return np.arange(self.num_envs)
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (self.num_envs,):
-            raise ValueError(f"mask must have shape ({self.num_envs},), got {mask.shape}")
-        return np.flatnonzero(mask)
-
-    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> np.ndarray:
-        """Reset all envs (or those where `mask` is True); per-env seeds come from `seed`."""
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        seeds = self._rng.integers(0, 2**31, self.num_envs)
-        for i in self._rows(mask):
-            self._obs[i] = self.envs[i].reset(seed=int(seeds[i]))[0]
-        return self._obs.copy()
-
-    def reset_to_observations(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-        """Start each env (or those where `mask` is True) from the state its row of `obs`
-        describes (see `ManipSpaceTaskEnv.reset_to_observation`)."""
-        obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape != (self.num_envs, self.obs_dim):
-            raise ValueError(
-                f"expected observations ({self.num_envs}, {self.obs_dim}), got {obs.shape}"
-            )
-        seeds = self._rng.integers(0, 2**31, self.num_envs)
-        for i in self._rows(mask):
-            self._obs[i] = self.envs[i].reset_to_observation(obs[i], seed=int(seeds[i]))
-        return self._obs.copy()
-
-    def step(self, actions: np.ndarray):
-        actions = np.asarray(actions, dtype=np.float32)
-        if actions.shape != (self.num_envs, self.act_dim):
-            raise ValueError(
-                f"actions must have shape ({self.num_envs}, {self.act_dim}), got {actions.shape}"
-            )
-        n, s = self.num_envs, len(self.subtasks)
-        reward = np.zeros(n, np.float32)
-        terminated = np.zeros(n, bool)
-        truncated = np.zeros(n, bool)
-        done = np.zeros((n, s), bool)
-        in_order = np.zeros((n, s), bool)
-        completed = np.zeros(n, np.int64)
-        elapsed = np.zeros(n, np.int64)
-        fault = np.zeros(n, bool)
-        for i, env in enumerate(self.envs):
-            self._obs[i], reward[i], terminated[i], truncated[i], info = env.step(actions[i])
-            done[i] = [info["subtask_done"][name] for name in self.subtasks]
-            in_order[i] = [name in info["tasks_completed"] for name in self.subtasks]
-            completed[i] = info["num_completed"]
-            elapsed[i] = info["elapsed"]
-            fault[i] = "fault" in info
-        info_arrays = {
-            "num_completed": completed,
-            "subtask_done": done,
-            "completed_in_order": in_order,
-            "elapsed": elapsed,
-            "fault": fault,
-        }
-        return self._obs.copy(), reward, terminated, truncated, info_arrays
-
-    def get_state(self) -> dict[str, np.ndarray]:
-        states = [env.get_state() for env in self.envs]
-        return {key: np.stack([st[key] for st in states]) for key in states[0]}
-
-    def set_state(self, state: Mapping[str, np.ndarray]) -> None:
-        for i, env in enumerate(self.envs):
-            self._obs[i] = env.set_state({key: value[i] for key, value in state.items()})
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        super().__init__([make() for _ in range(num_envs)], act_dim=ACTION_DIM, seed=seed)
