@@ -4,10 +4,11 @@
 
 Reads each run's saved distillation roll-outs (`checkpoints/distill_rollouts.safetensors`, the
 states, policy probabilities and completion counts the distill stage recorded) and fits the D
-and DC+D trees as `fit_distilled_tree` does, once per criterion (gini, entropy, and `best`,
-the default, which keeps the better fitting of the two). Per tree: training agreement, held-out
-fidelity, leaves and the fit's wall time (best of 3). No roll-outs, nothing written: this is the
-measurement behind `DistillConfig.criterion`'s default. Prints Markdown.
+and our DC+D (threshold fallback) trees as `fit_distilled_tree` does, once per criterion
+(gini, entropy, and `best`, the default, which keeps the better fitting of the two). Per
+tree: training agreement, held-out fidelity, leaves and the fit's wall time (best of 3). No
+roll-outs, nothing written: this is the measurement behind `DistillConfig.criterion`'s default.
+Prints Markdown.
 """
 
 from __future__ import annotations
@@ -46,9 +47,9 @@ def main() -> None:
         names = [f"x{i}" for i in range(data.states.shape[1])]
         skills = [f"skill {k}" for k in range(data.policy_probs.shape[1])]
         dc = cfg.distill.dc_threshold
-        if dc is not None:  # the threshold the distill stage used (lowered if too few pass)
+        if dc is not None:  # our DC+D's threshold (lowered if too few pass; the paper's never is)
             dc = effective_dc_threshold(data.completed, dc, cfg.distill.dc_min_fraction)
-        for tree, threshold in (("D", None), ("DC+D", dc)):
+        for tree, threshold in (("D", None), ("DC+D (ours: threshold fallback)", dc)):
             for criterion in CRITERIA:
                 dcfg = replace(cfg.distill, seed=cfg.seed, dc_threshold=threshold,
                                criterion=criterion)
