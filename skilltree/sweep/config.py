@@ -54,6 +54,10 @@ class SweepConfig:
     policy_lr=3e-4,1e-3,3e-3 alpha_init=0.1,1.0). Every combination is a trial, run as the
     sweep `<name>/trial<i>` with the values in each method's own section; search.md ranks the
     trials per method on validation start states. Run it on development seeds."""
+    reuse_root: Path | None = None
+    """Folder searched for finished task-independent stages (Stage 1, SPiRL's skills, BC) that
+    a cell copies instead of recomputing; None = this sweep's folder. A search's trials use
+    the search's folder, so every trial reuses the first one's skills."""
     protocol: str = "dev"
     """Short name of the protocol the cells follow (their seeds and evaluation start states),
     recorded in table.json so a table says how it was produced; dev = development runs."""
@@ -67,4 +71,5 @@ class SweepConfig:
         d = asdict(self)
         d["runs_root"] = str(self.runs_root)
         d["config"] = None if self.config is None else str(self.config)
+        d["reuse_root"] = None if self.reuse_root is None else str(self.reuse_root)
         return d

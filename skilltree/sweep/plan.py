@@ -126,7 +126,7 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
         if sweep.tasks is not None:
             base = replace(base, tasks=sweep.tasks)
         # Cells of every env look for a finished Stage 1 anywhere in the sweep to reuse.
-        base = replace(base, skill_cache=sweep.root)
+        base = replace(base, skill_cache=sweep.reuse_root or sweep.root)
         env_name = base.preset.name
         base = with_threads(base, sweep.threads_per_cell)
         for method in sweep.methods:

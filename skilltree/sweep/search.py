@@ -86,6 +86,7 @@ def trial_overrides(trial: Mapping[str, Any], methods: Sequence[str]) -> tuple[s
 def trial_sweep(sweep: SweepConfig, index: int, trial: Mapping[str, Any]) -> SweepConfig:
     """The ordinary sweep that runs trial `index`."""
     return replace(sweep, name=f"{sweep.name}/trial{index}", grid=(),
+                   reuse_root=sweep.reuse_root or sweep.root,
                    overrides=(*sweep.overrides, *trial_overrides(trial, sweep.methods)))
 
 

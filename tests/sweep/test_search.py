@@ -113,6 +113,7 @@ class Staged:
         trial, name = run_dir.path.parent.parent.name, run_dir.path.name
         events = Path(self.events)
         (events / f"{trial}-{name}.start").write_text(str(time.time()))
+        (events / f"{trial}-{name}.reuse").write_text(str(cfg.skill_cache))
         if trial == "trial0" and name.endswith("-vq-spirl"):
             deadline = time.time() + 20.0
             while not (events / "trial1-seed0.start").exists() and time.time() < deadline:
@@ -124,7 +125,7 @@ class Staged:
         (events / f"{trial}-{name}.end").write_text(str(time.time()))
 
 
-def test_a_searchs_trials_share_one_pool_and_needs_stay_within_a_trial(tmp_path) -> None:
+def test_a_searchs_trials_share_one_pool_and_reuse_but_needs_stay_within_a_trial(tmp_path) -> None:
     events = tmp_path / "events"
     events.mkdir()
     methods = {"skilltree": MethodSpec(run=Staged(str(events)), suffix=""),
@@ -142,3 +143,5 @@ def test_a_searchs_trials_share_one_pool_and_needs_stay_within_a_trial(tmp_path)
     assert at("trial1-seed0.start") < at("trial0-seed0-vq-spirl.end")
     for trial in ("trial0", "trial1"):  # each trial's VQ-SPiRL waited for its own SkillTree
         assert at(f"{trial}-seed0-vq-spirl.start") >= at(f"{trial}-seed0.end")
+        # and every trial looks for reusable skills in the whole search, not only its own folder
+        assert (events / f"{trial}-seed0.reuse").read_text() == str(tmp_path / "runs" / "search")
