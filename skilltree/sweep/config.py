@@ -22,6 +22,9 @@ class SweepConfig:
     """Methods to run: skilltree, and the baselines spirl, vq-spirl, bc-sac, cart."""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """Run seeds; Table 1 reports mean +- std over these (the paper uses 5)."""
+    method_seeds: tuple[str, ...] = ()
+    """Seeds of one method instead of `seeds`, as METHOD=SEEDS with SEEDS a subset of `seeds`
+    (e.g. bc-sac=100,101,102), for a method that needs fewer seeds than the others."""
     budget: str = "default"
     """Named compute budget of every cell: tiny (smoke test) or default."""
     runs_root: Path = Path("runs")

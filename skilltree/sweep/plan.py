@@ -114,6 +114,7 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
             raise SkillTreeError(f"method '{name}' cannot run: {reason}")
     if len(set(sweep.seeds)) != len(sweep.seeds):
         raise SkillTreeError(f"repeated seeds in {list(sweep.seeds)}")
+    own_seeds = method_seed_sets(sweep)
     shared = load_override_file(sweep.config) if sweep.config is not None else {}
     shared = deep_merge(shared, parse_overrides(sweep.overrides))
     reserved = sorted(set(shared) & set(_RESERVED_KEYS))
@@ -132,7 +133,7 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
         for method in sweep.methods:
             spec = methods[method]
             folder = sweep.root / env_name
-            for seed in sweep.seeds:
+            for seed in own_seeds.get(method, sweep.seeds):
                 cfg = replace(base, seed=int(seed),
                               runs_root=folder if spec.suffix is not None else folder / method,
                               run_name=f"seed{seed}", resume=sweep.resume, progress=False)
@@ -144,6 +145,30 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
     if len({c.key for c in cells}) != len(cells):
         raise SkillTreeError(f"environments {list(sweep.envs)} name the same preset twice")
     return cells
+
+
+def method_seed_sets(sweep: SweepConfig) -> dict[str, tuple[int, ...]]:
+    """`sweep.method_seeds` parsed: method -> its seeds (in `sweep.seeds` order)."""
+    out: dict[str, tuple[int, ...]] = {}
+    for item in sweep.method_seeds:
+        method, sep, text = item.partition("=")
+        try:
+            seeds = {int(x) for x in text.split(",")} if sep and text else None
+        except ValueError:
+            seeds = None
+        if seeds is None:
+            raise SkillTreeError(f"--method-seeds {item!r}: expected METHOD=SEED,SEED,...")
+        if method not in sweep.methods:
+            raise SkillTreeError(f"--method-seeds {item!r}: '{method}' is not among the "
+                                 f"sweep's methods ({', '.join(sweep.methods)})")
+        if method in out:
+            raise SkillTreeError(f"--method-seeds: '{method}' given twice")
+        extra = sorted(seeds - set(sweep.seeds))
+        if extra:
+            raise SkillTreeError(f"--method-seeds {item!r}: seeds {extra} are not in --seeds "
+                                 f"{list(sweep.seeds)}")
+        out[method] = tuple(s for s in sweep.seeds if s in seeds)
+    return out
 
 
 def with_threads(cfg: Config, threads: int) -> Config:

@@ -123,6 +123,22 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
     assert {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"} <= set(METHODS)
 
 
+def test_method_seeds_give_one_method_a_subset_of_the_seeds(tmp_path):
+    sweep = sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=("fake-b=102,100",))
+    cells = plan_cells(sweep, fake_methods())
+    assert [(c.method, c.seed) for c in cells] == [
+        ("fake-a", 100), ("fake-a", 101), ("fake-a", 102), ("fake-a", 103),
+        ("fake-b", 100), ("fake-b", 102)]
+    for bad, why in ((("fake-b=100,104",), r"seeds \[104\] are not in --seeds"),
+                     (("nope=100",), "'nope' is not among the sweep's methods"),
+                     (("fake-b",), "expected METHOD=SEED"),
+                     (("fake-b=1x",), "expected METHOD=SEED"),
+                     (("fake-b=100", "fake-b=101"), "given twice")):
+        with pytest.raises(SkillTreeError, match=why):
+            plan_cells(sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=bad),
+                       fake_methods())
+
+
 def test_a_sweep_over_a_custom_task_shares_stage_1_across_the_sweep(tmp_path):
     sweep = sweep_config(tmp_path, envs=("minikitchen",), seeds=(0,),
                          tasks=("kettle", "light switch"))
