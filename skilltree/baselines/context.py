@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -80,6 +80,9 @@ class BaselineRun:
             parts["train"] = shared_train_fingerprint(cfg.train)
         if stage == "evaluate":
             parts["evaluate"] = fingerprint_fields(cfg.evaluate)
+        if stage in ("distill", "evaluate") and self.name == "vq-spirl":
+            parts["train"] = shared_train_fingerprint(cfg.train)
+            parts["distill"] = fingerprint_fields(cfg.distill)
         if self.name == "cart":
             parts["teacher"] = make_run(self.base, self.bcfg, "spirl").fingerprint("train")
             parts["evaluate"] = fingerprint_fields(cfg.evaluate)
@@ -130,6 +133,8 @@ _STAGE_FIELDS: dict[tuple[str, str], tuple[str, ...]] = {
                                   "prior_refit_steps", "prior_refit_lr"),
     ("vq-spirl", "prior"): ("prior_hidden", "prior_layers", "prior_steps", "prior_batch_size",
                             "prior_lr"),
+    ("vq-spirl", "train"): ("delta", "prior_hidden", "prior_layers", "prior_steps",
+                            "prior_batch_size", "prior_lr", "sac"),
     ("bc-sac", "bc"): ("hidden", "layers", "steps", "batch_size", "lr", "action_clip"),
 }
 """The fields of a baseline's section that an early stage depends on (the rest only matter
@@ -179,12 +184,15 @@ def evaluation_rows(run: BaselineRun, policies: list[EvalPolicy]) -> list[Policy
     return rows
 
 
-def evaluate_and_write(run: BaselineRun, policies: list[EvalPolicy]) -> dict[str, Any]:
-    """Evaluate `policies`, write results.json and results.md and mark the stage."""
+def evaluate_and_write(run: BaselineRun, policies: list[EvalPolicy],
+                       unavailable: Sequence[tuple[str, str]] = ()) -> dict[str, Any]:
+    """Evaluate `policies`, write results.json and results.md and mark the stage;
+    `unavailable` (name, why) are rows that could not be made, shown as n/a with the reason."""
     started = time.perf_counter()
     cfg, ecfg = run.cfg, run.cfg.evaluate
     tasks = cfg.preset.tasks
     rows = evaluation_rows(run, policies)
+    rows += [PolicyResult.not_available(name, why) for name, why in unavailable]
     title = f"{TITLES[run.name]}: {cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
     results = {"method": run.name, "env": cfg.preset.env_id, "tasks": list(tasks),
                "seed": cfg.seed, "dataset_id": cfg.dataset_ref(), "episodes": ecfg.episodes,

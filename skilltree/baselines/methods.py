@@ -42,6 +42,8 @@ from skilltree.baselines.spirl import (
 from skilltree.baselines.vq_spirl import VQ_EVAL_MODES, MLPSkillPrior, fit_mlp_prior
 from skilltree.config.baselines import TITLES
 from skilltree.config.train import method_train_config
+from skilltree.distill import DistilledTree
+from skilltree.distill.variants import fit_paper_trees
 from skilltree.io import (
     load_tensors,
     read_json,
@@ -50,6 +52,7 @@ from skilltree.io import (
 )
 from skilltree.models.skill_model import SkillModel
 from skilltree.pipeline import run_pretrain
+from skilltree.pipeline.rollouts import rollout_high_level
 from skilltree.pretrain import FINAL_MODEL_NAME
 from skilltree.rl.loop import evaluate_modes, log_eval, train_online
 from skilltree.rl.replay import ReplayBuffer
@@ -183,8 +186,62 @@ def _run_vq_spirl(run: BaselineRun) -> dict[str, Any]:
         save_tensors(codebook_path, {"codebook": agent.codebook.detach()})
         write_json(run.run_dir.file("train.json"), {**reports["train"], "skills_from": source})
         run.mark("train", started)
-    reports["evaluate"] = evaluate_and_write(run, _vq_spirl_policies(run, model))
+    if vcfg.distill and not run.done("distill"):
+        reports["distill"] = _distill_vq_spirl(run, model)
+    policies, missing = _vq_spirl_policies(run, model), _vq_spirl_unavailable(run)
+    reports["evaluate"] = evaluate_and_write(run, policies, missing)
     return reports
+
+
+VQ_TREE_ROWS = {"D": "VQ-SPiRL D (ours: distilled)", "DC+D": "VQ-SPiRL DC+D (ours: distilled)"}
+"""Row name of each of the paper's trees fitted to VQ-SPiRL's policy."""
+
+
+def _vq_tree_path(run_dir: RunDir, tree: str) -> Any:
+    return run_dir.checkpoints / f"vq_spirl_{tree.lower().replace('+', '')}.json"
+
+
+def _distill_vq_spirl(run: BaselineRun, model: Any) -> dict[str, Any]:
+    """SkillTree's Stage 3 on the VQ-SPiRL policy: the same roll-out seed, the paper's D and
+    DC+D settings; distill.json lists each tree or why it is unavailable."""
+    started = time.perf_counter()
+    _, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
+    net = MLPSkillPrior.load(policy_path)
+    codebook = load_tensors(codebook_path)["codebook"]
+    dcfg = replace(run.cfg.distill, seed=run.cfg.seed)
+    data = rollout_high_level(run.cfg, model, net, codebook, dcfg.episodes,
+                              run.cfg.seed + protocol.DISTILL_OFFSET)
+    names = list(model.config.feature_names
+                 or [f"x{i}" for i in range(model.config.obs_dim)])
+    out: dict[str, Any] = {"rollout_acs_mean": float(np.mean(data.completed)), "trees": {}}
+    for fitted in fit_paper_trees(data, names, [f"skill {k}" for k in range(len(codebook))],
+                                  dcfg):
+        path = _vq_tree_path(run.run_dir, fitted.spec.name)
+        if fitted.tree is None:
+            path.unlink(missing_ok=True)
+        else:
+            fitted.tree.save(path)
+        out["trees"][fitted.spec.name] = fitted.report
+    write_json(run.run_dir.file("distill.json"), out)
+    run.mark("distill", started)
+    return out
+
+
+def _vq_spirl_distilled(run: BaselineRun) -> dict[str, DistilledTree | str]:
+    """The distilled trees by paper name, or the reason one is unavailable; empty when
+    `baselines.vq_spirl.distill` is off."""
+    path = run.run_dir.file("distill.json")
+    if not run.bcfg.vq_spirl.distill or not path.exists():  # off, or a run from before it
+        return {}
+    trees = read_json(path)["trees"]
+    return {name: (str(report["unavailable"]) if report.get("unavailable") else
+                   DistilledTree.load(_vq_tree_path(run.run_dir, name)))
+            for name, report in trees.items()}
+
+
+def _vq_spirl_unavailable(run: BaselineRun) -> list[tuple[str, str]]:
+    return [(VQ_TREE_ROWS[name], why) for name, why in _vq_spirl_distilled(run).items()
+            if isinstance(why, str)]
 
 
 def _vq_spirl_policies(run: BaselineRun, model: Any) -> list[EvalPolicy]:
@@ -198,12 +255,17 @@ def _vq_spirl_policies(run: BaselineRun, model: Any) -> list[EvalPolicy]:
         return lambda n: (tree_selector(net, model.normalize_obs, routing,
                                         np.random.default_rng(seed)), cb)
 
-    return [
+    rows: list[EvalPolicy] = [
         ("VQ-SPiRL prior (reference)", discrete(prior, "sample", model.codebook.detach()),
          model.decode, h, None),
         ("VQ-SPiRL", discrete(policy, "sample", codebook), model.decode, h, None),
         ("VQ-SPiRL (greedy)", discrete(policy, "argmax", codebook), model.decode, h, None),
     ]
+    for name, tree in _vq_spirl_distilled(run).items():
+        if not isinstance(tree, str):
+            rows.append((VQ_TREE_ROWS[name], lambda n, t=tree: (t.predict, codebook),
+                         model.decode, h, tree.n_leaves))
+    return rows
 
 
 # -- bc-sac --------------------------------------------------------------------------------------
@@ -346,6 +408,13 @@ FINISHED_POLICIES: dict[str, Callable[[BaselineRun], list[EvalPolicy]]] = {
     "bc-sac": _bc_sac_policies,
     "cart": _cart_policies,
 }
+
+
+UNAVAILABLE_ROWS: dict[str, Callable[[BaselineRun], list[tuple[str, str]]]] = {
+    "vq-spirl": _vq_spirl_unavailable,
+}
+"""The rows of a finished run that could not be made, as (name, why), for methods that have
+such rows (`evaluate_baseline_run` shows them n/a as the run did)."""
 
 
 TRAINERS: dict[str, Callable[[BaselineRun], dict[str, Any]]] = {

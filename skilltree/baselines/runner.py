@@ -44,7 +44,7 @@ from skilltree.baselines.context import (
     evaluation_rows,
     make_run,
 )
-from skilltree.baselines.methods import FINISHED_POLICIES, execute
+from skilltree.baselines.methods import FINISHED_POLICIES, UNAVAILABLE_ROWS, execute
 from skilltree.config import Config, config_from_dict
 from skilltree.config.baselines import BASELINES, BaselineConfig
 from skilltree.config.run import validate_config
@@ -101,4 +101,6 @@ def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
         raise ArtifactError(f"{run_dir.path}: the {name} baseline has not finished its '{last}' "
                             "stage; nothing to evaluate")
     policies = FINISHED_POLICIES[name](run)
-    return evaluation_rows(run, policies)
+    missing = UNAVAILABLE_ROWS[name](run) if name in UNAVAILABLE_ROWS else []
+    return evaluation_rows(run, policies) + [PolicyResult.not_available(n, why)
+                                             for n, why in missing]

@@ -55,6 +55,10 @@ class VQSpirlConfig:
     """Adam learning rate of the prior fit."""
     sac: SACSettings = field(default_factory=SACSettings)
     """VQ-SPiRL's SAC settings (the SkillTree authors' values: Adam 3e-4, alpha_0 1)."""
+    distill: bool = True
+    """Also distil the trained policy with SkillTree's Stage 3 into the paper's D and DC+D
+    CARTs (the `distill` section's roll-outs, depth and threshold): the rows "VQ-SPiRL D /
+    DC+D (ours: distilled)", an explainable tree of the MLP policy."""
 
 
 @dataclass

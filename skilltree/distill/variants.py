@@ -128,6 +128,13 @@ def fit_trees(data: HighLevelDataset, feature_names: Sequence[str],
     return list(fitted.values())
 
 
+def fit_paper_trees(data: HighLevelDataset, feature_names: Sequence[str],
+                    skill_names: Sequence[str], config: DistillConfig) -> list[FittedTree]:
+    """The paper's D and DC+D alone (e.g. for another policy over the same skills)."""
+    return [_fit(spec, data, feature_names, skill_names, config,
+                 config.dc_threshold if spec.cleaned else None) for spec in (PAPER_D, PAPER_DCD)]
+
+
 def fit_depth_sweep(data: HighLevelDataset, feature_names: Sequence[str],
                     skill_names: Sequence[str], config: DistillConfig) -> list[FittedTree]:
     """The paper's DC+D at every depth of `config.depth_sweep`, from the same roll-outs."""

@@ -71,9 +71,12 @@ METHODS: dict[str, MethodSpec] = {
                             curve_stage="train", prepare=prepare_dataset, suffix=""),
     **{name: MethodSpec(run=_BaselineRun(name), curve_metric="eval/acs_mean",
                         prepare=prepare_dataset, available=_baselines_available,
-                        suffix=f"-{name}", needs=needs, ignores=("distill", "explain"))
-       for name, needs in (("spirl", ()), ("vq-spirl", ("skilltree",)), ("bc-sac", ()),
-                           ("cart", ("spirl",)))},
+                        suffix=f"-{name}", needs=needs, ignores=ignores)
+       for name, needs, ignores in (
+           ("spirl", (), ("distill", "explain")),
+           ("vq-spirl", ("skilltree",), ("explain",)),  # it distils its policy too
+           ("bc-sac", (), ("distill", "explain")),
+           ("cart", ("spirl",), ("distill", "explain")))},
 }
 """The methods `skilltree sweep --methods` knows; `register_method` adds to it."""
 

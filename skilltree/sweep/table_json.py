@@ -43,6 +43,8 @@ POLICY_KEYS: dict[str, str] = {
     "VQ-SPiRL": "vq-spirl",
     "VQ-SPiRL (greedy)": "vq-spirl-greedy",
     "VQ-SPiRL prior (reference)": "vq-spirl-prior",
+    "VQ-SPiRL D (ours: distilled)": "vq-spirl-d",
+    "VQ-SPiRL DC+D (ours: distilled)": "vq-spirl-dc+d",
     "SPiRL": "spirl",
     "SPiRL (deterministic)": "spirl-deterministic",
     "CART": "cart",

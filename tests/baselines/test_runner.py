@@ -26,6 +26,7 @@ from skilltree.baselines.cart import CartPolicy
 from skilltree.baselines.context import REUSABLE_STAGES, make_run
 from skilltree.baselines.spirl import ContinuousSelector
 from skilltree.config import build_config
+from skilltree.distill import DistilledTree
 from skilltree.envs.factory import make_env
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.io import read_json, write_json
@@ -39,7 +40,8 @@ OVERRIDES = {
 }
 ROWS = {
     "spirl": ["SPiRL", "SPiRL (deterministic)"],
-    "vq-spirl": ["VQ-SPiRL prior (reference)", "VQ-SPiRL", "VQ-SPiRL (greedy)"],
+    "vq-spirl": ["VQ-SPiRL prior (reference)", "VQ-SPiRL", "VQ-SPiRL (greedy)",
+                 "VQ-SPiRL D (ours: distilled)", "VQ-SPiRL DC+D (ours: distilled)"],
     "bc-sac": ["BC (before SAC)", "BC+SAC", "BC+SAC (deterministic)"],
     "cart": ["CART"],
 }
@@ -79,6 +81,9 @@ def test_results_json_rows_and_markdown(runs, name) -> None:
     assert results["method"] == name and results["env"] == "MiniKitchen-MKBL-v0"
     assert [r["name"] for r in results["rows"]] == ROWS[name]
     for row in results["rows"]:
+        if row.get("unavailable"):  # a distilled tree the paper's threshold left no data for
+            assert row["name"] == "VQ-SPiRL DC+D (ours: distilled)" and row["acs_mean"] is None
+            continue
         assert set(row) == {"name", "acs_mean", "acs_std", "leaves", "success", "length_mean",
                             "episodes", "out_of_order"}
         assert row["episodes"] == cfg.evaluate.episodes
@@ -151,6 +156,26 @@ def test_vq_spirl_reuses_the_skilltree_skill_model(runs) -> None:
     assert not (vq_dir.checkpoints / "skill_model.json").exists()
     prior = read_json(vq_dir.file("prior.json"))
     assert 0.0 <= prior["val_acc"] <= 1.0 and prior["codes_in_labels"] >= 2
+
+
+def test_vq_spirl_policy_is_distilled_by_the_papers_trees(runs) -> None:
+    cfg, _, _ = runs
+    vq_dir = _dir(cfg, "vq-spirl")
+    distill = read_json(vq_dir.file("distill.json"))
+    assert set(distill["trees"]) == {"D", "DC+D"}
+    d = distill["trees"]["D"]
+    assert d["criterion"] == "gini" and d["paper"] is True and d["dc_threshold_used"] is None
+    rows = {r["name"]: r for r in read_json(vq_dir.file("results.json"))["rows"]}
+    tree = DistilledTree.load(vq_dir.checkpoints / "vq_spirl_d.json")
+    assert rows["VQ-SPiRL D (ours: distilled)"]["leaves"] == tree.n_leaves <= 2 ** 6
+    dcd, row = distill["trees"]["DC+D"], rows["VQ-SPiRL DC+D (ours: distilled)"]
+    if dcd.get("unavailable"):  # too few roll-outs passed the paper's threshold: n/a, not lowered
+        assert row["acs_mean"] is None and row["unavailable"] == dcd["unavailable"]
+        assert not (vq_dir.checkpoints / "vq_spirl_dcd.json").exists()
+    else:
+        assert dcd["dc_threshold_used"] == cfg.distill.dc_threshold
+        assert row["leaves"] == DistilledTree.load(vq_dir.checkpoints / "vq_spirl_dcd.json"
+                                                   ).n_leaves
 
 
 def test_cart_reuses_the_spirl_run_reports_leaves_and_acts_within_bounds(runs) -> None:

@@ -158,7 +158,7 @@ def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
     # A change to SkillTree's distillation must not restart an interrupted baseline cell (and
     # lose its RL checkpoints); a change to a section the baseline reads must.
     def fingerprints(*overrides):
-        sweep = sweep_config(tmp_path, methods=("skilltree", "bc-sac"), seeds=(0,),
+        sweep = sweep_config(tmp_path, methods=("skilltree", "bc-sac", "vq-spirl"), seeds=(0,),
                              overrides=overrides)
         return {c.method: c.fingerprint for c in plan_cells(sweep)}
 
@@ -167,6 +167,9 @@ def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
     train = fingerprints("train.delta=2.5")
     assert distill["skilltree"] != base["skilltree"]
     assert distill["bc-sac"] == base["bc-sac"]
+    assert distill["vq-spirl"] != base["vq-spirl"]  # it distils its own policy with `distill`
+    explain = fingerprints("explain.episodes_per_skill=3")
+    assert explain["vq-spirl"] == base["vq-spirl"] and explain["bc-sac"] == base["bc-sac"]
     assert train["bc-sac"] != base["bc-sac"] and train["skilltree"] != base["skilltree"]
 
 
