@@ -137,8 +137,9 @@ def write_search_report(sweep: SweepConfig, trials: Sequence[Mapping[str, Any]],
                 done = [s for s in row["scores"] if s is not None]
                 row["mean"] = (sum(done) / len(done)
                                if done and len(done) == len(row["scores"]) else None)
-            complete = [r for r in rows if r["mean"] is not None]
-            best = max(complete, key=lambda r: r["mean"]) if complete else None
+            # a best trial only once every trial has finished: a partial search picks nothing
+            finished = all(r["mean"] is not None for r in rows)
+            best = max(rows, key=lambda r: r["mean"]) if finished and rows else None
             for row in rows:
                 row["best"] = row is best
     result = {"name": sweep.name, "grid": list(sweep.grid), "seeds": list(sweep.seeds),
@@ -147,7 +148,11 @@ def write_search_report(sweep: SweepConfig, trials: Sequence[Mapping[str, Any]],
     write_json(sweep.root / "search.json", result)
     write_text(sweep.root / "search.md", search_markdown(result))
     for env, per_method in table.items():
-        write_json(sweep.root / f"best-{env}.json", best_overrides(per_method))
+        path = sweep.root / f"best-{env}.json"
+        if all(any(r["best"] for r in rows) for rows in per_method.values()):
+            write_json(path, best_overrides(per_method))
+        else:  # unfinished: no override file a table run could mistake for the outcome
+            path.unlink(missing_ok=True)
     return result
 
 
@@ -167,7 +172,9 @@ def search_markdown(result: Mapping[str, Any]) -> str:
     lines = [f"# Hyperparameter search `{result['name']}`", "",
              f"Grid: {', '.join(result['grid'])}; seeds {result['seeds']}; budget "
              f"{result['budget']}. Score: {result['score']} (judged on "
-             f"{result['judged_on']}; n/a: a cell has not finished).", ""]
+             f"{result['judged_on']}; n/a: a cell has not finished; a method's best trial is "
+             "bold, and `best-<env>.json` written, only once all its trials have finished).",
+             ""]
     for env, per_method in result["tasks"].items():
         any_rows = next(iter(per_method.values()))
         heads = [", ".join(f"{k} {v}" for k, v in r["settings"].items()) for r in any_rows]

@@ -12,7 +12,7 @@ from skilltree.evaluate import PolicyResult
 from skilltree.io import read_json, write_json
 from skilltree.runs import RunDir
 from skilltree.sweep import MethodSpec, SweepConfig, parse_grid, run_search
-from skilltree.sweep.search import search_markdown, trial_overrides
+from skilltree.sweep.search import trial_overrides
 
 
 def test_parse_grid_is_the_product_in_order_and_checks_names() -> None:
@@ -84,15 +84,32 @@ def test_search_ranks_trials_on_validation_per_method_and_resumes(tmp_path) -> N
     assert (trial / "train.json").stat().st_mtime_ns == stamp
 
 
-def test_a_trial_with_an_unfinished_cell_has_no_mean_and_cannot_be_best() -> None:
-    result = {"name": "s", "grid": ["policy_lr=1,2"], "seeds": [0], "budget": "tiny",
-              "judged_on": "validation start states", "score": "x",
-              "tasks": {"e": {"m": [
-                  {"trial": 0, "settings": {"policy_lr": 1}, "seeds": [0], "scores": [None],
-                   "mean": None, "best": False},
-                  {"trial": 1, "settings": {"policy_lr": 2}, "seeds": [0], "scores": [1.0],
-                   "mean": 1.0, "best": True}]}}}
-    assert "| m | n/a | **1.00** |" in search_markdown(result)
+@dataclass(frozen=True)
+class FailsAtTheLargestRate(ScoredByLearningRate):
+    """ScoredByLearningRate, except that the policy_lr 3e-3 cell fails."""
+
+    def __call__(self, cfg: Config) -> None:
+        if cfg.train.policy_lr == 3e-3:
+            raise RuntimeError("diverged")
+        super().__call__(cfg)
+
+
+def test_an_unfinished_search_picks_no_best_and_writes_no_override_file(tmp_path) -> None:
+    sweep = SweepConfig(name="search", methods=("skilltree",), seeds=(0,), budget="tiny",
+                        runs_root=tmp_path, workers=1, progress=False,
+                        grid=("policy_lr=3e-4,1e-3,3e-3",))
+    best_file = tmp_path / "search" / "best-minikitchen-mkbl.json"
+    rows = run_search(sweep, {"skilltree": MethodSpec(run=FailsAtTheLargestRate(), suffix="")}
+                      )["tasks"]["minikitchen-mkbl"]["skilltree"]
+    assert [r["mean"] for r in rows] == [1.5, 2.5, None]  # mean of soft (val) and hard (val - 1)
+    assert not any(r["best"] for r in rows) and not best_file.exists()
+    md = (tmp_path / "search" / "search.md").read_text()
+    assert "| skilltree | 1.50 | 2.50 | n/a |" in md  # nothing bold
+    # the failed trial reruns and finishes: now the search has a best and its override file
+    rows = run_search(sweep, {"skilltree": MethodSpec(run=ScoredByLearningRate(), suffix="")}
+                      )["tasks"]["minikitchen-mkbl"]["skilltree"]
+    assert [r["best"] for r in rows] == [False, True, False]
+    assert read_json(best_file) == {"train": {"policy_lr": 1e-3}}
 
 
 @dataclass(frozen=True)
