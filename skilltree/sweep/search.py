@@ -80,6 +80,10 @@ def trial_overrides(trial: Mapping[str, Any], methods: Sequence[str]) -> tuple[s
                                  f"searchable methods: {', '.join(SECTIONS)}")
         if section is not None:
             out += [f"{section}.{k}={json.dumps(v)}" for k, v in trial.items()]
+        if section == "train" and "policy_lr" in trial:
+            # the whole tree policy (leaves and inner nodes) learns at the trial's rate, as the
+            # other methods' whole policy networks do
+            out.append(f"train.router_lr={json.dumps(trial['policy_lr'])}")
     return tuple(out)
 
 

@@ -34,7 +34,8 @@ def test_parse_grid_is_the_product_in_order_and_checks_names() -> None:
 def test_each_method_gets_the_trial_in_its_own_section() -> None:
     out = trial_overrides({"policy_lr": 1e-3}, ("skilltree", "spirl", "vq-spirl", "bc-sac",
                                                 "cart"))
-    assert out == ("train.policy_lr=0.001", "baselines.spirl.sac.policy_lr=0.001",
+    assert out == ("train.policy_lr=0.001", "train.router_lr=0.001",
+                   "baselines.spirl.sac.policy_lr=0.001",
                    "baselines.vq_spirl.sac.policy_lr=0.001",
                    "baselines.bc_sac.sac.policy_lr=0.001")
     with pytest.raises(SkillTreeError, match="no known SAC section"):
@@ -74,7 +75,7 @@ def test_search_ranks_trials_on_validation_per_method_and_resumes(tmp_path) -> N
     assert rows[3]["seeds"] == [0, 1]
     assert read_json(tmp_path / "search" / "search.json") == result
     assert read_json(tmp_path / "search" / "best-minikitchen-mkbl.json") == {
-        "train": {"policy_lr": 1e-3, "alpha_init": 1.0}}
+        "train": {"policy_lr": 1e-3, "alpha_init": 1.0, "router_lr": 1e-3}}
     md = (tmp_path / "search" / "search.md").read_text()
     assert "| skilltree | 1.55 | 2.05 | 2.55 | **3.05** | 0.55 | 1.05 |" in md
     # every trial is an ordinary resumable sweep: nothing reruns
@@ -109,7 +110,7 @@ def test_an_unfinished_search_picks_no_best_and_writes_no_override_file(tmp_path
     rows = run_search(sweep, {"skilltree": MethodSpec(run=ScoredByLearningRate(), suffix="")}
                       )["tasks"]["minikitchen-mkbl"]["skilltree"]
     assert [r["best"] for r in rows] == [False, True, False]
-    assert read_json(best_file) == {"train": {"policy_lr": 1e-3}}
+    assert read_json(best_file) == {"train": {"policy_lr": 1e-3, "router_lr": 1e-3}}
 
 
 @dataclass(frozen=True)
