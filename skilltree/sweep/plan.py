@@ -50,6 +50,12 @@ class Cell:
     def key(self) -> tuple[str, str, int]:
         return (self.env, self.method, self.seed)
 
+    @property
+    def place(self) -> tuple[Path, str, str, int]:
+        """The key within its sweep's directory: cells of several sweeps (a search's trials)
+        can share one pool, and `needs` stay within each sweep."""
+        return (self.run_dir.parent, self.env, self.method, self.seed)
+
 
 @dataclass(frozen=True)
 class CellOutcome:
@@ -108,6 +114,7 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
             raise SkillTreeError(f"method '{name}' cannot run: {reason}")
     if len(set(sweep.seeds)) != len(sweep.seeds):
         raise SkillTreeError(f"repeated seeds in {list(sweep.seeds)}")
+    own_seeds = method_seed_sets(sweep)
     shared = load_override_file(sweep.config) if sweep.config is not None else {}
     shared = deep_merge(shared, parse_overrides(sweep.overrides))
     reserved = sorted(set(shared) & set(_RESERVED_KEYS))
@@ -120,13 +127,13 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
         if sweep.tasks is not None:
             base = replace(base, tasks=sweep.tasks)
         # Cells of every env look for a finished Stage 1 anywhere in the sweep to reuse.
-        base = replace(base, skill_cache=sweep.root)
+        base = replace(base, skill_cache=sweep.reuse_root or sweep.root)
         env_name = base.preset.name
         base = with_threads(base, sweep.threads_per_cell)
         for method in sweep.methods:
             spec = methods[method]
             folder = sweep.root / env_name
-            for seed in sweep.seeds:
+            for seed in own_seeds.get(method, sweep.seeds):
                 cfg = replace(base, seed=int(seed),
                               runs_root=folder if spec.suffix is not None else folder / method,
                               run_name=f"seed{seed}", resume=sweep.resume, progress=False)
@@ -138,6 +145,30 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
     if len({c.key for c in cells}) != len(cells):
         raise SkillTreeError(f"environments {list(sweep.envs)} name the same preset twice")
     return cells
+
+
+def method_seed_sets(sweep: SweepConfig) -> dict[str, tuple[int, ...]]:
+    """`sweep.method_seeds` parsed: method -> its seeds (in `sweep.seeds` order)."""
+    out: dict[str, tuple[int, ...]] = {}
+    for item in sweep.method_seeds:
+        method, sep, text = item.partition("=")
+        try:
+            seeds = {int(x) for x in text.split(",")} if sep and text else None
+        except ValueError:
+            seeds = None
+        if seeds is None:
+            raise SkillTreeError(f"--method-seeds {item!r}: expected METHOD=SEED,SEED,...")
+        if method not in sweep.methods:
+            raise SkillTreeError(f"--method-seeds {item!r}: '{method}' is not among the "
+                                 f"sweep's methods ({', '.join(sweep.methods)})")
+        if method in out:
+            raise SkillTreeError(f"--method-seeds: '{method}' given twice")
+        extra = sorted(seeds - set(sweep.seeds))
+        if extra:
+            raise SkillTreeError(f"--method-seeds {item!r}: seeds {extra} are not in --seeds "
+                                 f"{list(sweep.seeds)}")
+        out[method] = tuple(s for s in sweep.seeds if s in seeds)
+    return out
 
 
 def with_threads(cfg: Config, threads: int) -> Config:
@@ -153,9 +184,10 @@ def next_ready(queue: list[Cell], in_flight: Sequence[Cell]) -> Cell | None:
     """Pop the first queued cell none of whose `needs` is still queued or in flight; None if
     all wait for cells in flight. With nothing in flight (only a cycle of `needs` can leave
     every queued cell waiting) the first queued cell runs, so a sweep always progresses."""
-    waiting = {c.key for c in queue} | {c.key for c in in_flight}
+    waiting = {c.place for c in queue} | {c.place for c in in_flight}
     for i, cell in enumerate(queue):
-        if not any((cell.env, need, cell.seed) in waiting for need in cell.needs):
+        if not any((cell.run_dir.parent, cell.env, need, cell.seed) in waiting
+                   for need in cell.needs):
             return queue.pop(i)
     return queue.pop(0) if queue and not in_flight else None
 

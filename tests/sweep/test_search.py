@@ -12,7 +12,7 @@ from skilltree.evaluate import PolicyResult
 from skilltree.io import read_json, write_json
 from skilltree.runs import RunDir
 from skilltree.sweep import MethodSpec, SweepConfig, parse_grid, run_search
-from skilltree.sweep.search import search_markdown, trial_overrides
+from skilltree.sweep.search import trial_overrides
 
 
 def test_parse_grid_is_the_product_in_order_and_checks_names() -> None:
@@ -34,7 +34,8 @@ def test_parse_grid_is_the_product_in_order_and_checks_names() -> None:
 def test_each_method_gets_the_trial_in_its_own_section() -> None:
     out = trial_overrides({"policy_lr": 1e-3}, ("skilltree", "spirl", "vq-spirl", "bc-sac",
                                                 "cart"))
-    assert out == ("train.policy_lr=0.001", "baselines.spirl.sac.policy_lr=0.001",
+    assert out == ("train.policy_lr=0.001", "train.router_lr=0.001",
+                   "baselines.spirl.sac.policy_lr=0.001",
                    "baselines.vq_spirl.sac.policy_lr=0.001",
                    "baselines.bc_sac.sac.policy_lr=0.001")
     with pytest.raises(SkillTreeError, match="no known SAC section"):
@@ -74,7 +75,7 @@ def test_search_ranks_trials_on_validation_per_method_and_resumes(tmp_path) -> N
     assert rows[3]["seeds"] == [0, 1]
     assert read_json(tmp_path / "search" / "search.json") == result
     assert read_json(tmp_path / "search" / "best-minikitchen-mkbl.json") == {
-        "train": {"policy_lr": 1e-3, "alpha_init": 1.0}}
+        "train": {"policy_lr": 1e-3, "alpha_init": 1.0, "router_lr": 1e-3}}
     md = (tmp_path / "search" / "search.md").read_text()
     assert "| skilltree | 1.55 | 2.05 | 2.55 | **3.05** | 0.55 | 1.05 |" in md
     # every trial is an ordinary resumable sweep: nothing reruns
@@ -84,12 +85,81 @@ def test_search_ranks_trials_on_validation_per_method_and_resumes(tmp_path) -> N
     assert (trial / "train.json").stat().st_mtime_ns == stamp
 
 
-def test_a_trial_with_an_unfinished_cell_has_no_mean_and_cannot_be_best() -> None:
-    result = {"name": "s", "grid": ["policy_lr=1,2"], "seeds": [0], "budget": "tiny",
-              "judged_on": "validation start states", "score": "x",
-              "tasks": {"e": {"m": [
-                  {"trial": 0, "settings": {"policy_lr": 1}, "seeds": [0], "scores": [None],
-                   "mean": None, "best": False},
-                  {"trial": 1, "settings": {"policy_lr": 2}, "seeds": [0], "scores": [1.0],
-                   "mean": 1.0, "best": True}]}}}
-    assert "| m | n/a | **1.00** |" in search_markdown(result)
+@dataclass(frozen=True)
+class FailsAtTheLargestRate(ScoredByLearningRate):
+    """ScoredByLearningRate, except that the policy_lr 3e-3 cell fails."""
+
+    def __call__(self, cfg: Config) -> None:
+        if cfg.train.policy_lr == 3e-3:
+            raise RuntimeError("diverged")
+        super().__call__(cfg)
+
+
+def test_an_unfinished_search_picks_no_best_and_writes_no_override_file(tmp_path) -> None:
+    sweep = SweepConfig(name="search", methods=("skilltree",), seeds=(0,), budget="tiny",
+                        runs_root=tmp_path, workers=1, progress=False,
+                        grid=("policy_lr=3e-4,1e-3,3e-3",))
+    best_file = tmp_path / "search" / "best-minikitchen-mkbl.json"
+    rows = run_search(sweep, {"skilltree": MethodSpec(run=FailsAtTheLargestRate(), suffix="")}
+                      )["tasks"]["minikitchen-mkbl"]["skilltree"]
+    assert [r["mean"] for r in rows] == [1.5, 2.5, None]  # mean of soft (val) and hard (val - 1)
+    assert not any(r["best"] for r in rows) and not best_file.exists()
+    md = (tmp_path / "search" / "search.md").read_text()
+    assert "| skilltree | 1.50 | 2.50 | n/a |" in md  # nothing bold
+    # the failed trial reruns and finishes: now the search has a best and its override file
+    rows = run_search(sweep, {"skilltree": MethodSpec(run=ScoredByLearningRate(), suffix="")}
+                      )["tasks"]["minikitchen-mkbl"]["skilltree"]
+    assert [r["best"] for r in rows] == [False, True, False]
+    assert read_json(best_file) == {"train": {"policy_lr": 1e-3, "router_lr": 1e-3}}
+
+
+@dataclass(frozen=True)
+class Staged:
+    """A fake cell that records when it started and ended in the `events` folder. Trial 0's
+    VQ-SPiRL cell waits (up to 20 s) for trial 1's SkillTree cell to start: it can only see it
+    if both trials' cells share one pool."""
+
+    events: str
+    suffix: str = ""
+
+    def __call__(self, cfg: Config) -> None:
+        import time
+        from pathlib import Path
+
+        path = cfg.run_dir_path
+        run_dir = RunDir(path.with_name(path.name + self.suffix)).create()
+        trial, name = run_dir.path.parent.parent.name, run_dir.path.name
+        events = Path(self.events)
+        (events / f"{trial}-{name}.start").write_text(str(time.time()))
+        (events / f"{trial}-{name}.reuse").write_text(str(cfg.skill_cache))
+        if trial == "trial0" and name.endswith("-vq-spirl"):
+            deadline = time.time() + 20.0
+            while not (events / "trial1-seed0.start").exists() and time.time() < deadline:
+                time.sleep(0.05)
+        write_json(run_dir.file("train.json"), {"eval": {"soft": {"acs_mean": 1.0}}})
+        row = PolicyResult(name="Fake", acs_mean=1.0, acs_std=0.0, leaves=8,
+                           success={"a": 1.0}, length_mean=1.0, episodes=1)
+        write_json(run_dir.file("results.json"), {"rows": [row.to_dict()], "tasks": ["a"]})
+        (events / f"{trial}-{name}.end").write_text(str(time.time()))
+
+
+def test_a_searchs_trials_share_one_pool_and_reuse_but_needs_stay_within_a_trial(tmp_path) -> None:
+    events = tmp_path / "events"
+    events.mkdir()
+    methods = {"skilltree": MethodSpec(run=Staged(str(events)), suffix=""),
+               "vq-spirl": MethodSpec(run=Staged(str(events), "-vq-spirl"), suffix="-vq-spirl",
+                                      needs=("skilltree",))}
+    sweep = SweepConfig(name="search", methods=("skilltree", "vq-spirl"), seeds=(0,), budget="tiny",
+                        runs_root=tmp_path / "runs", workers=2, progress=False,
+                        grid=("policy_lr=3e-4,1e-3",))
+    run_search(sweep, methods)
+
+    def at(name: str) -> float:
+        return float((events / name).read_text())
+
+    # trial 1's SkillTree cell ran while trial 0's VQ-SPiRL one still ran (one pool, 2 workers)
+    assert at("trial1-seed0.start") < at("trial0-seed0-vq-spirl.end")
+    for trial in ("trial0", "trial1"):  # each trial's VQ-SPiRL waited for its own SkillTree
+        assert at(f"{trial}-seed0-vq-spirl.start") >= at(f"{trial}-seed0.end")
+        # and every trial looks for reusable skills in the whole search, not only its own folder
+        assert (events / f"{trial}-seed0.reuse").read_text() == str(tmp_path / "runs" / "search")

@@ -123,6 +123,22 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
     assert {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"} <= set(METHODS)
 
 
+def test_method_seeds_give_one_method_a_subset_of_the_seeds(tmp_path):
+    sweep = sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=("fake-b=102,100",))
+    cells = plan_cells(sweep, fake_methods())
+    assert [(c.method, c.seed) for c in cells] == [
+        ("fake-a", 100), ("fake-a", 101), ("fake-a", 102), ("fake-a", 103),
+        ("fake-b", 100), ("fake-b", 102)]
+    for bad, why in ((("fake-b=100,104",), r"seeds \[104\] are not in --seeds"),
+                     (("nope=100",), "'nope' is not among the sweep's methods"),
+                     (("fake-b",), "expected METHOD=SEED"),
+                     (("fake-b=1x",), "expected METHOD=SEED"),
+                     (("fake-b=100", "fake-b=101"), "given twice")):
+        with pytest.raises(SkillTreeError, match=why):
+            plan_cells(sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=bad),
+                       fake_methods())
+
+
 def test_a_sweep_over_a_custom_task_shares_stage_1_across_the_sweep(tmp_path):
     sweep = sweep_config(tmp_path, envs=("minikitchen",), seeds=(0,),
                          tasks=("kettle", "light switch"))
@@ -142,7 +158,7 @@ def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
     # A change to SkillTree's distillation must not restart an interrupted baseline cell (and
     # lose its RL checkpoints); a change to a section the baseline reads must.
     def fingerprints(*overrides):
-        sweep = sweep_config(tmp_path, methods=("skilltree", "bc-sac"), seeds=(0,),
+        sweep = sweep_config(tmp_path, methods=("skilltree", "bc-sac", "vq-spirl"), seeds=(0,),
                              overrides=overrides)
         return {c.method: c.fingerprint for c in plan_cells(sweep)}
 
@@ -151,6 +167,9 @@ def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
     train = fingerprints("train.delta=2.5")
     assert distill["skilltree"] != base["skilltree"]
     assert distill["bc-sac"] == base["bc-sac"]
+    assert distill["vq-spirl"] != base["vq-spirl"]  # it distils its own policy with `distill`
+    explain = fingerprints("explain.episodes_per_skill=3")
+    assert explain["vq-spirl"] == base["vq-spirl"] and explain["bc-sac"] == base["bc-sac"]
     assert train["bc-sac"] != base["bc-sac"] and train["skilltree"] != base["skilltree"]
 
 
