@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from skilltree.config import Config, build_config, deep_merge, load_override_file
+from skilltree.config.run import config_problems
 from skilltree.errors import SkillTreeError
 from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.runs import RunDir
@@ -137,6 +138,10 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
                 cfg = replace(base, seed=int(seed),
                               runs_root=folder if spec.suffix is not None else folder / method,
                               run_name=f"seed{seed}", resume=sweep.resume, progress=False)
+                problems = config_problems(cfg)
+                if problems:  # e.g. a development seed on the reserved test states
+                    raise SkillTreeError(f"{env_name}/{method}/seed{seed}: invalid "
+                                         f"configuration: {'; '.join(problems)}")
                 cells.append(Cell(env=env_name, method=method, seed=int(seed), config=cfg,
                                   run=spec.run,
                                   fingerprint=cell_fingerprint(method, cfg, spec.ignores),

@@ -120,11 +120,19 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
         plan_cells(sweep_config(tmp_path, overrides=("seed=3",)), fake_methods())
     with pytest.raises(SkillTreeError, match="unknown field 'deltaa'"):
         plan_cells(sweep_config(tmp_path, overrides=("train.deltaa=1",)), fake_methods())
+    # every cell's configuration is checked before any cell runs: the test states are reserved
+    with pytest.raises(SkillTreeError, match=r"minikitchen-mkbl/fake-a/seed3: invalid .*"
+                                             r"evaluate.split=test is reserved"):
+        plan_cells(sweep_config(tmp_path, seeds=(3,), overrides=("evaluate.split=test",)),
+                   fake_methods())
+    assert len(plan_cells(sweep_config(tmp_path, seeds=(100,), overrides=(
+        "evaluate.split=test",)), fake_methods())) == 2
     assert {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"} <= set(METHODS)
 
 
 def test_method_seeds_give_one_method_a_subset_of_the_seeds(tmp_path):
-    sweep = sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=("fake-b=102,100",))
+    sweep = sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=("fake-b=102,100",),
+                         overrides=("evaluate.split=test",))
     cells = plan_cells(sweep, fake_methods())
     assert [(c.method, c.seed) for c in cells] == [
         ("fake-a", 100), ("fake-a", 101), ("fake-a", 102), ("fake-a", 103),
@@ -135,8 +143,8 @@ def test_method_seeds_give_one_method_a_subset_of_the_seeds(tmp_path):
                      (("fake-b=1x",), "expected METHOD=SEED"),
                      (("fake-b=100", "fake-b=101"), "given twice")):
         with pytest.raises(SkillTreeError, match=why):
-            plan_cells(sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=bad),
-                       fake_methods())
+            plan_cells(sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=bad,
+                                    overrides=("evaluate.split=test",)), fake_methods())
 
 
 def test_a_sweep_over_a_custom_task_shares_stage_1_across_the_sweep(tmp_path):
@@ -151,7 +159,7 @@ def test_a_sweep_over_a_custom_task_shares_stage_1_across_the_sweep(tmp_path):
     assert plain.env == "minikitchen-mkbl" and plain.config.preset.tasks[0] == "microwave"
     with pytest.raises(SkillTreeError, match="same preset twice"):  # one task, one family
         plan_cells(sweep_config(tmp_path, envs=("minikitchen", "minikitchen-mlsh"),
-                                tasks=("kettle",)), fake_methods())
+                                tasks=("kettle", "light switch", "microwave")), fake_methods())
 
 
 def test_baseline_fingerprints_ignore_the_sections_they_never_read(tmp_path):
