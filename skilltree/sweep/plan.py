@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from skilltree.config import Config, build_config, deep_merge, load_override_file
-from skilltree.config.run import config_problems
+from skilltree.config.run import validate_config
 from skilltree.errors import SkillTreeError
 from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.runs import RunDir
@@ -41,6 +41,8 @@ class Cell:
     """Appended to the config's run directory name (a baseline's ``-<method>``)."""
     needs: tuple[str, ...] = ()
     """Methods of the same env and seed that must finish first (see `MethodSpec.needs`)."""
+    sweep_root: Path = Path()
+    """The folder of the sweep that planned the cell (`SweepConfig.root`)."""
 
     @property
     def run_dir(self) -> Path:
@@ -51,11 +53,11 @@ class Cell:
     def key(self) -> tuple[str, str, int]:
         return (self.env, self.method, self.seed)
 
-    @property
-    def place(self) -> tuple[Path, str, str, int]:
-        """The key within its sweep's directory: cells of several sweeps (a search's trials)
-        can share one pool, and `needs` stay within each sweep."""
-        return (self.run_dir.parent, self.env, self.method, self.seed)
+    def place(self, method: str | None = None) -> tuple[Path, str, str, int]:
+        """The key of this cell (or of `method`'s cell of the same env and seed) within its
+        sweep: cells of several sweeps (a search's trials) can share one pool, and `needs`
+        stay within each sweep."""
+        return (self.sweep_root, self.env, method or self.method, self.seed)
 
 
 @dataclass(frozen=True)
@@ -138,15 +140,16 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
                 cfg = replace(base, seed=int(seed),
                               runs_root=folder if spec.suffix is not None else folder / method,
                               run_name=f"seed{seed}", resume=sweep.resume, progress=False)
-                problems = config_problems(cfg)
-                if problems:  # e.g. a development seed on the reserved test states
-                    raise SkillTreeError(f"{env_name}/{method}/seed{seed}: invalid "
-                                         f"configuration: {'; '.join(problems)}")
+                try:  # e.g. a development seed on the reserved test states
+                    validate_config(cfg)
+                except SkillTreeError as exc:
+                    raise SkillTreeError(f"{env_name}/{method}/seed{seed}: {exc}") from None
                 cells.append(Cell(env=env_name, method=method, seed=int(seed), config=cfg,
                                   run=spec.run,
                                   fingerprint=cell_fingerprint(method, cfg, spec.ignores),
                                   suffix=spec.suffix or "",
-                                  needs=tuple(m for m in spec.needs if m in sweep.methods)))
+                                  needs=tuple(m for m in spec.needs if m in sweep.methods),
+                                  sweep_root=sweep.root))
     if len({c.key for c in cells}) != len(cells):
         raise SkillTreeError(f"environments {list(sweep.envs)} name the same preset twice")
     return cells
@@ -189,10 +192,9 @@ def next_ready(queue: list[Cell], in_flight: Sequence[Cell]) -> Cell | None:
     """Pop the first queued cell none of whose `needs` is still queued or in flight; None if
     all wait for cells in flight. With nothing in flight (only a cycle of `needs` can leave
     every queued cell waiting) the first queued cell runs, so a sweep always progresses."""
-    waiting = {c.place for c in queue} | {c.place for c in in_flight}
+    waiting = {c.place() for c in queue} | {c.place() for c in in_flight}
     for i, cell in enumerate(queue):
-        if not any((cell.run_dir.parent, cell.env, need, cell.seed) in waiting
-                   for need in cell.needs):
+        if not any(cell.place(need) in waiting for need in cell.needs):
             return queue.pop(i)
     return queue.pop(0) if queue and not in_flight else None
 

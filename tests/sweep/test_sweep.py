@@ -34,6 +34,7 @@ from skilltree.sweep import (
     summarize_curves,
     table_markdown,
 )
+from skilltree.sweep.plan import next_ready
 
 CURVE_STEPS = (0, 1000, 2000)
 
@@ -145,6 +146,19 @@ def test_method_seeds_give_one_method_a_subset_of_the_seeds(tmp_path):
         with pytest.raises(SkillTreeError, match=why):
             plan_cells(sweep_config(tmp_path, seeds=(100, 101, 102, 103), method_seeds=bad,
                                     overrides=("evaluate.split=test",)), fake_methods())
+
+
+def test_needs_hold_for_a_method_in_its_own_folder(tmp_path):
+    # fake-a runs in <env>/fake-a/seed<k> (suffix None), fake-b beside the SkillTree runs: the
+    # dependency is by sweep, env, method and seed, not by folder
+    methods = {"fake-a": MethodSpec(run=FakeMethod(1.0)),
+               "fake-b": MethodSpec(run=FakeMethod(2.0), suffix="-b", needs=("fake-a",))}
+    queue = plan_cells(sweep_config(tmp_path, seeds=(0, 1)), methods)
+    first = next_ready(queue, [])
+    assert (first.method, first.seed) == ("fake-a", 0)
+    second = next_ready(queue, [first])
+    assert (second.method, second.seed) == ("fake-a", 1)
+    assert next_ready(queue, [first, second]) is None  # both fake-b cells wait
 
 
 def test_a_sweep_over_a_custom_task_shares_stage_1_across_the_sweep(tmp_path):
