@@ -29,6 +29,7 @@ import fcntl
 import hashlib
 import json
 import os
+import shutil
 import socket
 import sys
 import time
@@ -37,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from skilltree.errors import ArtifactError
-from skilltree.io import read_json, write_json
+from skilltree.io import atomic_path, read_json, write_json
 
 LOCK_NAME = ".lock"
 """The lock file of a run directory (empty while no process holds it)."""
@@ -177,6 +178,13 @@ class RunDir:
 
     def file(self, name: str) -> Path:
         return self.path / name
+
+    def copy_from(self, source: RunDir, files: Sequence[str]) -> None:
+        """Copy each of `files` (paths inside a run directory) from `source` into this one,
+        each atomically, so a finished stage can be reused rather than recomputed."""
+        for name in files:
+            with atomic_path(self.file(name)) as tmp:
+                shutil.copyfile(source.file(name), tmp)
 
     # -- stage completion markers -------------------------------------------------------------
     def done_marker(self, stage: str) -> Path:

@@ -11,7 +11,6 @@ them (`BaselineRun.reuse`), e.g. by every trial of a search.
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -31,7 +30,6 @@ from skilltree.envs.factory import load_play_data, make_env
 from skilltree.evaluate import PolicyResult, evaluate_policy, results_table
 from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.io import (
-    atomic_path,
     write_json,
     write_text,
 )
@@ -75,13 +73,12 @@ class BaselineRun:
             "collect": None if cfg.dataset is not None else fingerprint_fields(cfg.collect),
             "section": stage_section(self.bcfg, self.name, stage),
         }
-        if stage in ("train", "evaluate"):
+        if stage in ("train", "distill", "evaluate"):
             # only the budget and protocol: a baseline's learning settings are its own section's
             parts["train"] = shared_train_fingerprint(cfg.train)
         if stage == "evaluate":
             parts["evaluate"] = fingerprint_fields(cfg.evaluate)
         if stage in ("distill", "evaluate") and self.name == "vq-spirl":
-            parts["train"] = shared_train_fingerprint(cfg.train)
             parts["distill"] = fingerprint_fields(cfg.distill)
         if self.name == "cart":
             parts["teacher"] = make_run(self.base, self.bcfg, "spirl").fingerprint("train")
@@ -102,9 +99,7 @@ class BaselineRun:
         if source is None:
             return False
         started = time.perf_counter()
-        for f in files:
-            with atomic_path(self.run_dir.file(f)) as tmp:
-                shutil.copyfile(source.file(f), tmp)
+        self.run_dir.copy_from(source, files)
         self.run_dir.mark_done(stage, fp, seconds=time.perf_counter() - started,
                                reused_from=str(source.path))
         return True
@@ -170,9 +165,11 @@ EvalPolicy = tuple[str, Callable[[int], tuple[Selector, torch.Tensor]], Callable
 baseline's final table."""
 
 
-def evaluation_rows(run: BaselineRun, policies: list[EvalPolicy]) -> list[PolicyResult]:
+def evaluation_rows(run: BaselineRun, policies: list[EvalPolicy],
+                    unavailable: Sequence[tuple[str, str]] = ()) -> list[PolicyResult]:
     """The final table's rows, as `skilltree evaluate` computes them: same env, start states,
-    episodes."""
+    episodes; then `unavailable` (name, why), rows that could not be made, as n/a with the
+    reason."""
     cfg, ecfg = run.cfg, run.cfg.evaluate
     seed = ecfg.start_seed(cfg.seed)
     env = run.env(ecfg.num_envs, seed)
@@ -181,18 +178,17 @@ def evaluation_rows(run: BaselineRun, policies: list[EvalPolicy]) -> list[Policy
         select, codebook = make_selector(env.num_envs)
         rows.append(evaluate_policy(name, select, env, decode, codebook, cfg.preset.tasks,
                                     ecfg.episodes, seed, horizon, leaves))
-    return rows
+    return rows + [PolicyResult.not_available(name, why) for name, why in unavailable]
 
 
 def evaluate_and_write(run: BaselineRun, policies: list[EvalPolicy],
                        unavailable: Sequence[tuple[str, str]] = ()) -> dict[str, Any]:
-    """Evaluate `policies`, write results.json and results.md and mark the stage;
-    `unavailable` (name, why) are rows that could not be made, shown as n/a with the reason."""
+    """Evaluate `policies` (and the `unavailable` rows, see `evaluation_rows`), write
+    results.json and results.md and mark the stage."""
     started = time.perf_counter()
     cfg, ecfg = run.cfg, run.cfg.evaluate
     tasks = cfg.preset.tasks
-    rows = evaluation_rows(run, policies)
-    rows += [PolicyResult.not_available(name, why) for name, why in unavailable]
+    rows = evaluation_rows(run, policies, unavailable)
     title = f"{TITLES[run.name]}: {cfg.preset.env_id}: {' -> '.join(tasks)} (seed {cfg.seed})"
     results = {"method": run.name, "env": cfg.preset.env_id, "tasks": list(tasks),
                "seed": cfg.seed, "dataset_id": cfg.dataset_ref(), "episodes": ecfg.episodes,

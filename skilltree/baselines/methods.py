@@ -227,21 +227,18 @@ def _distill_vq_spirl(run: BaselineRun, model: Any) -> dict[str, Any]:
     return out
 
 
-def _vq_spirl_distilled(run: BaselineRun) -> dict[str, DistilledTree | str]:
-    """The distilled trees by paper name, or the reason one is unavailable; empty when
-    `baselines.vq_spirl.distill` is off."""
+def _vq_tree_reports(run: BaselineRun) -> dict[str, dict[str, Any]]:
+    """distill.json's report of each distilled tree by paper name (an unavailable one says
+    why); empty when `baselines.vq_spirl.distill` is off or the run predates it."""
     path = run.run_dir.file("distill.json")
-    if not run.bcfg.vq_spirl.distill or not path.exists():  # off, or a run from before it
+    if not run.bcfg.vq_spirl.distill or not path.exists():
         return {}
-    trees = read_json(path)["trees"]
-    return {name: (str(report["unavailable"]) if report.get("unavailable") else
-                   DistilledTree.load(_vq_tree_path(run.run_dir, name)))
-            for name, report in trees.items()}
+    return read_json(path)["trees"]
 
 
 def _vq_spirl_unavailable(run: BaselineRun) -> list[tuple[str, str]]:
-    return [(VQ_TREE_ROWS[name], why) for name, why in _vq_spirl_distilled(run).items()
-            if isinstance(why, str)]
+    return [(VQ_TREE_ROWS[name], str(report["unavailable"]))
+            for name, report in _vq_tree_reports(run).items() if report.get("unavailable")]
 
 
 def _vq_spirl_policies(run: BaselineRun, model: Any) -> list[EvalPolicy]:
@@ -261,8 +258,9 @@ def _vq_spirl_policies(run: BaselineRun, model: Any) -> list[EvalPolicy]:
         ("VQ-SPiRL", discrete(policy, "sample", codebook), model.decode, h, None),
         ("VQ-SPiRL (greedy)", discrete(policy, "argmax", codebook), model.decode, h, None),
     ]
-    for name, tree in _vq_spirl_distilled(run).items():
-        if not isinstance(tree, str):
+    for name, report in _vq_tree_reports(run).items():
+        if not report.get("unavailable"):
+            tree = DistilledTree.load(_vq_tree_path(run.run_dir, name))
             rows.append((VQ_TREE_ROWS[name], lambda n, t=tree: (t.predict, codebook),
                          model.decode, h, tree.n_leaves))
     return rows

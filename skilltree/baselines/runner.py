@@ -102,5 +102,4 @@ def evaluate_baseline_run(path: str | Path) -> list[PolicyResult]:
                             "stage; nothing to evaluate")
     policies = FINISHED_POLICIES[name](run)
     missing = UNAVAILABLE_ROWS[name](run) if name in UNAVAILABLE_ROWS else []
-    return evaluation_rows(run, policies) + [PolicyResult.not_available(n, why)
-                                             for n, why in missing]
+    return evaluation_rows(run, policies, missing)

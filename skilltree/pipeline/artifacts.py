@@ -3,7 +3,6 @@ the artifacts one stage leaves for the next."""
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +13,7 @@ import torch
 from skilltree.config import Config
 from skilltree.distill import DAGGER, DistilledTree, planned_trees
 from skilltree.errors import ArtifactError
-from skilltree.io import atomic_path, read_json, write_json
+from skilltree.io import read_json, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pretrain import FINAL_MODEL_NAME
@@ -108,18 +107,17 @@ def find_reusable_skills(cfg: Config) -> RunDir | None:
     if not cfg.reuse_skills:
         return None
     root = cfg.skill_cache if cfg.skill_cache is not None else cfg.runs_root
-    return find_finished(root, "pretrain", cfg.stage_fingerprint("pretrain"),
-                         [f"checkpoints/{f}" for f in SKILL_FILES] + ["pretrain.json"],
+    return find_finished(root, "pretrain", cfg.stage_fingerprint("pretrain"), REUSED_SKILL_FILES,
                          exclude=cfg.run_dir_path)
+
+
+REUSED_SKILL_FILES = (*(f"checkpoints/{f}" for f in SKILL_FILES), "pretrain.json")
+"""What another run's finished Stage 1 lends this one: the final skill model and its report."""
 
 
 def copy_skills(source: RunDir, run_dir: RunDir) -> None:
     """Copy `source`'s final skill model and Stage-1 report into `run_dir`, each atomically."""
-    pairs = [(source.checkpoints / f, run_dir.checkpoints / f) for f in SKILL_FILES]
-    pairs.append((source.file("pretrain.json"), run_dir.file("pretrain.json")))
-    for src, dst in pairs:
-        with atomic_path(dst) as tmp:
-            shutil.copyfile(src, tmp)
+    run_dir.copy_from(source, REUSED_SKILL_FILES)
 
 
 def skill_model(run_dir: RunDir) -> SkillModel:
