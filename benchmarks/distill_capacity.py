@@ -23,15 +23,13 @@ from pathlib import Path
 import torch
 
 from skilltree import protocol
-from skilltree.baselines.vq_spirl import MLPSkillPrior
+from skilltree.baselines.methods import vq_spirl_nets, vq_spirl_skill_model
 from skilltree.config import config_from_dict
 from skilltree.distill.variants import fit_depth_sweep, fit_trees
 from skilltree.envs.factory import make_env
 from skilltree.evaluate import evaluate_policy, results_table
-from skilltree.io import load_tensors, read_json, write_json
-from skilltree.models.skill_model import SkillModel
+from skilltree.io import read_json, write_json
 from skilltree.pipeline.rollouts import rollout_high_level
-from skilltree.pretrain.loop import FINAL_MODEL_NAME
 from skilltree.rl.rollout import tree_selector
 from skilltree.runs import RunDir
 
@@ -49,10 +47,8 @@ def main() -> None:
     if read_json(run.file("baseline.json")).get("method") != "vq-spirl":
         raise SystemExit(f"{run.file('baseline.json')}: not a VQ-SPiRL run")
     cfg = config_from_dict(read_json(run.file("config.json")))
-    source = RunDir(read_json(run.file("prior.json"))["skills_from"])
-    model = SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval()
-    net = MLPSkillPrior.load(run.checkpoints / "vq_spirl_policy")
-    codebook = load_tensors(run.checkpoints / "vq_spirl_codebook.safetensors")["codebook"]
+    model = vq_spirl_skill_model(run)
+    _, net, codebook = vq_spirl_nets(run)
     dcfg = replace(cfg.distill, seed=cfg.seed, dagger_rounds=0,
                    episodes=args.episodes or cfg.distill.episodes)
 

@@ -29,13 +29,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from skilltree.baselines.vq_spirl import MLPSkillPrior
+from skilltree.baselines.methods import vq_spirl_nets, vq_spirl_skill_model
 from skilltree.config import Config, config_from_dict
 from skilltree.envs.factory import make_env
-from skilltree.io import load_tensors, read_json, write_json
+from skilltree.io import read_json, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.pipeline.artifacts import policy, skill_model
-from skilltree.pretrain.loop import FINAL_MODEL_NAME
 from skilltree.rl.rollout import HierarchicalCollector, fixed_selector, sample_categorical
 from skilltree.runs import RunDir
 
@@ -60,12 +59,8 @@ def load_chooser(path: Path) -> Chooser:
         if method != "vq-spirl":
             raise SystemExit(f"{path}: a {method} run; only SkillTree and VQ-SPiRL runs choose "
                              "among discrete skills")
-        source = RunDir(read_json(run.file("prior.json"))["skills_from"])
-        model = SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval()
-        ck = run.checkpoints
-        return Chooser(cfg, model, MLPSkillPrior.load(ck / "vq_spirl_policy"),
-                       MLPSkillPrior.load(ck / "vq_spirl_prior"),
-                       load_tensors(ck / "vq_spirl_codebook.safetensors")["codebook"])
+        prior, net, codebook = vq_spirl_nets(run)
+        return Chooser(cfg, vq_spirl_skill_model(run), net, prior, codebook)
     model = skill_model(run)
     tree, codebook = policy(run)
     return Chooser(cfg, model, tree, model.prior, codebook)

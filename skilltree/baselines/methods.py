@@ -155,6 +155,20 @@ def _vq_spirl_paths(run_dir: RunDir) -> tuple[Any, Any, Any]:
     return ck / "vq_spirl_prior", ck / "vq_spirl_policy", ck / "vq_spirl_codebook.safetensors"
 
 
+def vq_spirl_nets(run_dir: RunDir) -> tuple[MLPSkillPrior, MLPSkillPrior, torch.Tensor]:
+    """A trained VQ-SPiRL run's prior, policy and the codebook its policy acts with."""
+    prior_path, policy_path, codebook_path = _vq_spirl_paths(run_dir)
+    return (MLPSkillPrior.load(prior_path), MLPSkillPrior.load(policy_path),
+            load_tensors(codebook_path)["codebook"])
+
+
+def vq_spirl_skill_model(run_dir: RunDir) -> SkillModel:
+    """The skill model a finished VQ-SPiRL run reused (the SkillTree run's Stage 1), in eval
+    mode."""
+    source = RunDir(read_json(run_dir.file("prior.json"))["skills_from"])
+    return SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval()
+
+
 def _run_vq_spirl(run: BaselineRun) -> dict[str, Any]:
     reports: dict[str, Any] = {}
     data = play_data(run)
@@ -205,9 +219,7 @@ def _distill_vq_spirl(run: BaselineRun, model: Any) -> dict[str, Any]:
     """SkillTree's Stage 3 on the VQ-SPiRL policy: the same roll-out seed, the paper's D and
     DC+D settings; distill.json lists each tree or why it is unavailable."""
     started = time.perf_counter()
-    _, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
-    net = MLPSkillPrior.load(policy_path)
-    codebook = load_tensors(codebook_path)["codebook"]
+    _, net, codebook = vq_spirl_nets(run.run_dir)
     dcfg = replace(run.cfg.distill, seed=run.cfg.seed)
     data = rollout_high_level(run.cfg, model, net, codebook, dcfg.episodes,
                               run.cfg.seed + protocol.DISTILL_OFFSET)
@@ -242,9 +254,7 @@ def _vq_spirl_unavailable(run: BaselineRun) -> list[tuple[str, str]]:
 
 
 def _vq_spirl_policies(run: BaselineRun, model: Any) -> list[EvalPolicy]:
-    prior_path, policy_path, codebook_path = _vq_spirl_paths(run.run_dir)
-    prior, policy = MLPSkillPrior.load(prior_path), MLPSkillPrior.load(policy_path)
-    codebook = load_tensors(codebook_path)["codebook"]
+    prior, policy, codebook = vq_spirl_nets(run.run_dir)
     seed = run.cfg.evaluate.start_seed(run.cfg.seed)
     h = model.config.horizon
 
@@ -394,8 +404,7 @@ def _finished_spirl_policies(run: BaselineRun) -> list[EvalPolicy]:
 
 
 def _finished_vq_spirl_policies(run: BaselineRun) -> list[EvalPolicy]:
-    source = RunDir(read_json(run.run_dir.file("prior.json"))["skills_from"])
-    return _vq_spirl_policies(run, SkillModel.load(source.checkpoints / FINAL_MODEL_NAME).eval())
+    return _vq_spirl_policies(run, vq_spirl_skill_model(run.run_dir))
 
 
 # What `evaluate_baseline_run` rebuilds for each method: the runner's own row builders, fed the
