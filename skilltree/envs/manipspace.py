@@ -39,6 +39,7 @@ from gymnasium import spaces
 from ogbench.manipspace import lie
 
 from skilltree.envs.looped import LoopedBatchEnv
+from skilltree.envs.sim_state import snapshot_qpos_qvel
 from skilltree.envs.tasks import OrderedTaskTracker
 from skilltree.errors import SkillTreeError
 
@@ -265,13 +266,7 @@ class ManipSpaceTaskEnv(gymnasium.Env):
 
     def set_state(self, state: Mapping[str, np.ndarray]) -> np.ndarray:
         """Restore a `get_state()` snapshot (mid-episode); return the observation of that state."""
-        qpos = np.asarray(state["qpos"], dtype=np.float64)
-        qvel = np.asarray(state["qvel"], dtype=np.float64)
-        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
-            raise ValueError(
-                f"{self.FAMILY} state needs qpos ({self.model.nq},) and qvel ({self.model.nv},), "
-                f"got {qpos.shape} and {qvel.shape}"
-            )
+        qpos, qvel = snapshot_qpos_qvel(state, self.model, self.FAMILY)
         self._write_sim_state(qpos, qvel, state)
         if "qacc_warmstart" in state:
             self.data.qacc_warmstart[:] = np.asarray(state["qacc_warmstart"], dtype=np.float64)

@@ -31,6 +31,7 @@ from skilltree.envs.kitchen.layout import (
     goal_vector,
     subtask_conditions,
 )
+from skilltree.envs.sim_state import snapshot_qpos_qvel
 from skilltree.envs.tasks import OrderedTaskTracker
 
 logger = logging.getLogger(__name__)
@@ -211,13 +212,7 @@ class FrankaKitchenEnv(gymnasium.Env):
 
     # -- internals ---------------------------------------------------------------------------
     def _write_state(self, state: dict[str, np.ndarray]) -> None:
-        qpos = np.asarray(state["qpos"], dtype=np.float64)
-        qvel = np.asarray(state["qvel"], dtype=np.float64)
-        if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
-            raise ValueError(
-                f"Kitchen state needs qpos ({self.model.nq},) and qvel ({self.model.nv},), got "
-                f"{qpos.shape} and {qvel.shape}"
-            )
+        qpos, qvel = snapshot_qpos_qvel(state, self.model, "Kitchen")
         self.data.qpos[:] = qpos
         self.data.qvel[:] = qvel
         mujoco.mj_forward(self.model, self.data)
