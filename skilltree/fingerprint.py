@@ -7,6 +7,8 @@ Which config fields a fingerprint ignores is declared once, on the field itself:
 - ``field(metadata=RESUME_SAFE)``: a checkpoint stays valid to resume when it changes (how often
   a loop reports or checkpoints; a budget that may be extended); it still enters the result
   fingerprint.
+- ``field(metadata=OMIT_AT_DEFAULT)``: an option added after artifacts existed, whose default is
+  the old behaviour; it is left out while it holds its default, so those artifacts stay valid.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ EXECUTION: dict[str, Any] = {"fingerprint": False}
 """Field metadata: not part of any fingerprint."""
 RESUME_SAFE: dict[str, Any] = {"resume": False}
 """Field metadata: part of the result fingerprint, not of the resume fingerprint."""
+OMIT_AT_DEFAULT: dict[str, Any] = {"omit_at_default": True}
+"""Field metadata: part of every fingerprint only when it differs from its default."""
 
 Purpose = Literal["result", "resume"]
 
@@ -36,6 +40,8 @@ def fingerprint_fields(obj: Any, purpose: Purpose = "result") -> Any:
         if purpose == "resume" and f.metadata.get("resume", True) is False:
             continue
         value = getattr(obj, f.name)
+        if f.metadata.get("omit_at_default", False) and value == f.default:
+            continue
         if isinstance(value, list | tuple) and not is_dataclass(value):
             value = [fingerprint_fields(v, purpose) for v in value]
         out[f.name] = fingerprint_fields(value, purpose)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from skilltree.fingerprint import EXECUTION, RESUME_SAFE
+from skilltree.fingerprint import EXECUTION, OMIT_AT_DEFAULT, RESUME_SAFE
 
 
 @dataclass
@@ -65,6 +65,9 @@ class PretrainConfig:
     labels are fixed."""
     beta: float = 0.25
     """Commitment-loss weight (paper: 0.25)."""
+    action_norm: Literal["none", "std"] = field(default="none", metadata=OMIT_AT_DEFAULT)
+    """'std': standardise actions per dimension for the encoder and the reconstruction loss
+    (see `SkillModelConfig.action_norm`); 'none': raw actions, as in the paper."""
     dead_after: int = 100
     """A code not selected by any batch for this many consecutive steps is revived."""
     revive_noise: float = 0.05

@@ -80,6 +80,11 @@ class SkillModelConfig:
     clipped values. Why: RL visits states the play data never shows (a tipped kettle on Franka
     Kitchen), and a critic extrapolating that far from the data diverges (docs/design.md,
     "Critic stability: clipped states and layer norm"). Play data within the clip is unchanged."""
+    action_norm: Literal["none", "std"] = "none"
+    """'std': the encoder reads actions standardised with the dataset's per-dimension mean and
+    std, and the reconstruction error of each action dimension is divided by its variance, so a
+    wide-ranged dimension (a binary gripper) does not dominate what the codes encode. 'none':
+    raw actions (the paper). The decoder's output is a raw action either way."""
     feature_names: tuple[str, ...] | None = None
     """Names of the observation features (used by the prior's explanations)."""
 
@@ -101,6 +106,7 @@ class SkillModelConfig:
             prior_depth=config.prior_depth,
             obs_clip=config.obs_clip,
             beta=config.beta,
+            action_norm=config.action_norm,
             feature_names=None if feature_names is None else tuple(feature_names),
         )
 
@@ -119,6 +125,8 @@ class SkillModelConfig:
             )
         if self.num_skills < 2 or self.latent_dim < 1 or self.horizon < 1:
             raise ValueError("num_skills must be >= 2, latent_dim and horizon >= 1")
+        if self.action_norm not in ("none", "std"):
+            raise ValueError(f"action_norm must be 'none' or 'std', got {self.action_norm!r}")
         if self.feature_names is not None and len(self.feature_names) != self.obs_dim:
             raise ValueError(
                 f"feature_names has {len(self.feature_names)} names, obs_dim is {self.obs_dim}"
@@ -152,6 +160,16 @@ class SkillLosses(NamedTuple):
     """(B, D) encoder outputs (for dead-code revival)."""
     indices: torch.Tensor
     """(B,) long code indices."""
+
+
+def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
+                        act_std: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared action error over rows and dimensions; with `act_std` (act_dim,) each
+    dimension's error is divided by its variance (the error of standardised actions)."""
+    err = (pred - target) ** 2
+    if act_std is not None:
+        err = err / act_std**2
+    return err.mean()
 
 
 def _decoder_norm(kind: str, width: int) -> nn.Module:
@@ -216,6 +234,9 @@ class SkillModel(nn.Module):
         c = config
         self.register_buffer("obs_mean", torch.zeros(c.obs_dim))
         self.register_buffer("obs_std", torch.ones(c.obs_dim))
+        if c.action_norm == "std":  # only then: models saved without it keep loading strictly
+            self.register_buffer("act_mean", torch.zeros(c.act_dim))
+            self.register_buffer("act_std", torch.ones(c.act_dim))
         step_dim = c.obs_dim + c.act_dim
         if c.encoder == "lstm":
             self.encoder: nn.Module = _LSTMEncoder(step_dim, c.encoder_hidden, c.latent_dim)
@@ -247,18 +268,34 @@ class SkillModel(nn.Module):
 
     # -- normalisation --------------------------------------------------------------------------
     @torch.no_grad()
-    def set_normalization(self, observations: np.ndarray | torch.Tensor) -> SkillModel:
-        """Set the observation mean/std from (N, obs_dim) dataset states (float64 statistics)."""
-        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float64)
-        if obs.dim() != 2 or obs.shape[1] != self.config.obs_dim:
-            raise ValueError(
-                f"expected (N, {self.config.obs_dim}) observations, got {tuple(obs.shape)}"
-            )
-        mean, std = obs.mean(0), obs.std(0, unbiased=False)
-        std = torch.where(std < self.config.norm_eps, torch.ones_like(std), std)
-        self.obs_mean.copy_(mean.float())
-        self.obs_std.copy_(std.float())
+    def set_normalization(
+        self,
+        observations: np.ndarray | torch.Tensor,
+        actions: np.ndarray | torch.Tensor | None = None,
+    ) -> SkillModel:
+        """Set the observation mean/std from (N, obs_dim) dataset states (float64 statistics),
+        and, with `action_norm='std'` (where they are required), the action mean/std from
+        (M, act_dim) dataset actions clipped to [-1, 1] as the model reads them."""
+        mean, std = self._moments(observations, self.config.obs_dim, "observations")
+        self.obs_mean.copy_(mean)
+        self.obs_std.copy_(std)
+        if self.config.action_norm == "std":
+            if actions is None:
+                raise ValueError("action_norm='std' needs the dataset's actions")
+            act = torch.as_tensor(np.asarray(actions), dtype=torch.float64).clamp(-1.0, 1.0)
+            mean, std = self._moments(act, self.config.act_dim, "actions")
+            self.act_mean.copy_(mean)
+            self.act_std.copy_(std)
         return self
+
+    def _moments(self, x: np.ndarray | torch.Tensor, dim: int,
+                 what: str) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.as_tensor(np.asarray(x), dtype=torch.float64)
+        if x.dim() != 2 or x.shape[1] != dim:
+            raise ValueError(f"expected (N, {dim}) {what}, got {tuple(x.shape)}")
+        mean, std = x.mean(0), x.std(0, unbiased=False)
+        std = torch.where(std < self.config.norm_eps, torch.ones_like(std), std)
+        return mean.float(), std.float()
 
     def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor:
         """(obs - mean) / std with the dataset statistics; any leading shape, last dim obs_dim."""
@@ -279,6 +316,8 @@ class SkillModel(nn.Module):
         Actions are clipped to [-1, 1], the range environments execute.
         """
         act_win = torch.as_tensor(act_win, dtype=self.obs_mean.dtype).clamp(-1.0, 1.0)
+        if self.config.action_norm == "std":
+            act_win = (act_win - self.act_mean) / self.act_std
         steps = act_win.shape[1]
         obs = self.normalize_obs(obs_win)[:, :steps]
         if obs.shape[1] != steps:
@@ -337,7 +376,8 @@ class SkillModel(nn.Module):
         m = act_steps.shape[1]
         z_steps = z_q_st[:, None, :].expand(b, m, z_q_st.shape[-1]).reshape(b * m, -1)
         pred = self.decode(obs_steps.reshape(b * m, -1), z_steps)
-        recon = F.mse_loss(pred, act_steps.reshape(b * m, -1).clamp(-1.0, 1.0))
+        recon = reconstruction_loss(pred, act_steps.reshape(b * m, -1).clamp(-1.0, 1.0),
+                                    self.act_std if self.config.action_norm == "std" else None)
         cb, commit = vq.codebook_loss(z_e, z_q), vq.commitment_loss(z_e, z_q)
         target = idx.detach()
         log_p = self.prior_log_probs(obs_win[:, 0].detach())

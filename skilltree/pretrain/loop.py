@@ -233,7 +233,8 @@ def _pretrain(
     # Model and optimiser (model init from the global torch RNG, seeded here).
     torch.manual_seed(config.seed)
     model = SkillModel(SkillModelConfig.from_pretrain(config, obs_dim, act_dim, feature_names))
-    model.set_normalization(np.concatenate([ep.observations for ep in train_eps]))
+    model.set_normalization(np.concatenate([ep.observations for ep in train_eps]),
+                            np.concatenate([ep.actions for ep in train_eps]))
     model.train()
     opt = torch.optim.RAdam(model.parameters(), lr=config.lr)
     k = config.num_skills
