@@ -1,12 +1,13 @@
-"""The label oracle on Franka Kitchen: how much of held-out play a policy told the expert's
-subtask reproduces in closed loop, against the same policy told nothing.
+"""The label oracle: how much of held-out play a policy told the demonstrator's subtask
+reproduces in closed loop, against the same policy told nothing (Franka Kitchen, CALVIN-like,
+Office-like).
 
-    python benchmarks/kitchen_label_oracle.py --episodes 660 --held-out 90 --seed 0 --out DIR
-        [--train-episodes N] [--demos N] [--steps N] [--batch-size N] [--lr LR]
-        [--label-every H] [--policies label no_label]
+    python benchmarks/label_oracle.py [--env kitchen-mkbl|calvin|office] --episodes 660
+        --held-out 90 --seed 0 --out DIR [--train-episodes N] [--demos N] [--steps N]
+        [--batch-size N] [--lr LR] [--label-every H] [--policies label no_label]
 
-The play data is the project's own (`skilltree collect --env kitchen-mkbl`, reused when a dataset
-with the same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
+The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
+same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
 them (`split_by_trajectory`, seed --seed), so with `--pretrain.val-fraction` equal to
 held-out / episodes and the same seed, `skilltree pretrain` holds out the same demonstrations.
 Two plain 2 x 256 MLP behaviour-cloning policies are fitted on the training trajectories: one
@@ -48,9 +49,9 @@ from skilltree.rl.critic import mlp  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 from skilltree.threads import torch_threads  # noqa: E402
 
-PRESET = PRESETS["kitchen-mkbl"]
-ARM_JOINTS = 7
-"""Action dims 0-6 are the arm's joint velocities, 7-8 the fingers."""
+ARM_DIMS = {"kitchen": 7, "calvin": 4, "office": 4}
+"""Per family, the leading action dims that move the arm (Kitchen: 7 joint velocities, then 2
+fingers; OGBench: x, y, z, yaw, then the gripper)."""
 
 
 def label_one_hot(labels: np.ndarray, num_subtasks: int) -> np.ndarray:
@@ -127,20 +128,25 @@ def steps_of(episodes: Sequence[Episode], num_subtasks: int
 
 
 @torch.no_grad()
-def action_r2(policy: BCPolicy, obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None
-              ) -> dict[str, float]:
-    """Held-out R^2 of the predicted actions (mean over dims), arm joints and fingers apart."""
+def action_r2(policy: BCPolicy, obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None,
+              family: str) -> dict[str, float]:
+    """Held-out R^2 of the predicted actions (mean over dims), the arm's and the gripper's
+    ("fingers") dims apart."""
     pred = policy(obs, None if extra is None else torch.from_numpy(extra)).numpy()
     target = np.clip(act, -1.0, 1.0)
     sse = ((pred - target) ** 2).sum(0)
     sst = ((target - target.mean(0)) ** 2).sum(0)
     r2 = 1.0 - sse / np.maximum(sst, 1e-12)
-    return {"arm": float(r2[:ARM_JOINTS].mean()), "fingers": float(r2[ARM_JOINTS:].mean()),
+    arm = ARM_DIMS[family]
+    return {"arm": float(r2[:arm].mean()), "fingers": float(r2[arm:].mean()),
             "mse": float(((pred - target) ** 2).mean())}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(prog="python benchmarks/kitchen_label_oracle.py")
+    parser = argparse.ArgumentParser(prog="python benchmarks/label_oracle.py")
+    parser.add_argument("--env", default="kitchen-mkbl",
+                        choices=[k for k, v in PRESETS.items() if v.family in ARM_DIMS],
+                        help="preset whose play data, play env and subtasks are used")
     parser.add_argument("--episodes", type=int, default=660,
                         help="play trajectories collected (`skilltree collect`, reused if present)")
     parser.add_argument("--data-seed", type=int, default=0, help="seed of the demonstrator")
@@ -166,13 +172,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     timings: dict[str, float] = {}
-    subtasks = list(FAMILY_SUBTASKS[PRESET.family])
+    preset = PRESETS[args.env]
+    subtasks = list(FAMILY_SUBTASKS[preset.family])
     s = len(subtasks)
 
     t0 = time.perf_counter()
     info = collect(CollectConfig(episodes=args.episodes, seed=args.data_seed,
-                                 workers=args.collect_workers), PRESET.family, progress=False)
-    data = load_play_data(PRESET, info["dataset_id"])
+                                 workers=args.collect_workers), preset.family, progress=False)
+    data = load_play_data(preset, info["dataset_id"])
     timings["data_s"] = time.perf_counter() - t0
     fraction = args.held_out / len(data.episodes)
     train, held_out = split_by_trajectory(data.episodes, fraction, args.seed)
@@ -183,6 +190,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     policies: dict[str, BCPolicy] = {}
     result: dict[str, Any] = {
+        "env": args.env,
         "dataset_id": info["dataset_id"],
         "dataset_generated": not info["skipped"],
         "val_fraction": fraction,
@@ -201,7 +209,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             t0 = time.perf_counter()
             policies[name], result["train_loss_per_1000"][name] = fit_bc(obs, act, extra, args)
             timings[f"fit_{name}_s"] = time.perf_counter() - t0
-            result["action_r2"][name] = action_r2(policies[name], v_obs, v_act, v_extra)
+            result["action_r2"][name] = action_r2(policies[name], v_obs, v_act, v_extra,
+                                                  preset.family)
             print(f"fit {name}: {timings[f'fit_{name}_s']:.0f} s, held-out action R^2 "
                   f"{result['action_r2'][name]}", flush=True)
 
@@ -220,7 +229,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             return run
 
         def factory(n: int, steps: int) -> Any:
-            return make_env(PRESET, n, args.seed, play=True, max_episode_steps=steps)
+            return make_env(preset, n, args.seed, play=True, max_episode_steps=steps)
 
         for name in policies:
             t0 = time.perf_counter()
