@@ -166,10 +166,9 @@ def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
                         act_std: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared action error over rows and dimensions; with `act_std` (act_dim,) each
     dimension's error is divided by its variance (the error of standardised actions)."""
-    err = (pred - target) ** 2
-    if act_std is not None:
-        err = err / act_std**2
-    return err.mean()
+    if act_std is None:
+        return F.mse_loss(pred, target)  # the same kernel as before the option, bit for bit
+    return (((pred - target) / act_std) ** 2).mean()
 
 
 def _decoder_norm(kind: str, width: int) -> nn.Module:

@@ -165,6 +165,31 @@ def test_architecture_defaults_follow_the_stage1_model() -> None:
         assert getattr(spirl_cfg, name) == getattr(stage1, name), name
 
 
+def test_action_norm_follows_stage_one_and_round_trips(tmp_path) -> None:
+    """With `pretrain.action_norm='std'` SPiRL's encoder reads the same standardised actions
+    and its reconstruction error is weighted the same way as SkillTree's."""
+    rng = np.random.default_rng(0)
+    obs, act = rng.normal(size=(300, 4)), np.stack([rng.choice([-1.0, 1.0], 300),
+                                                   rng.normal(0.0, 0.1, 300)], 1)
+    plain, std = _model(), _model(action_norm="std")
+    plain.fit_normalization(obs, act)
+    std.fit_normalization(obs, act)
+    np.testing.assert_allclose(std.act_std.numpy(), act.std(0), rtol=1e-5)
+    ow = torch.from_numpy(obs[:12].reshape(2, 6, 4)).float()
+    aw = torch.from_numpy(act[:10].reshape(2, 5, 2)).float()
+    x = torch.cat([plain.normalize_obs(ow)[:, :5], (aw - std.act_mean) / std.act_std], -1)
+    torch.testing.assert_close(std.encode(ow, aw)[0], plain.encoder(x).chunk(2, -1)[0])
+    gen = torch.Generator
+    assert (std.compute_losses(ow, aw, gen().manual_seed(0))["recon"]
+            > 10 * plain.compute_losses(ow, aw, gen().manual_seed(0))["recon"])
+    std.eval().save(tmp_path / "m")
+    again = SpirlSkillModel.load(tmp_path / "m")
+    assert again.config.action_norm == "std" and torch.equal(again.act_mean, std.act_mean)
+    cfg = SpirlModelConfig.from_configs(PretrainConfig(action_norm="std"), SpirlConfig(), 4, 2,
+                                        None)
+    assert cfg.action_norm == "std"
+
+
 def test_prior_loss_reaches_only_the_prior_and_kl_weight_scales_the_kl() -> None:
     model = _model()
     obs, act = torch.randn(8, 6, 4), torch.rand(8, 5, 2) * 2 - 1

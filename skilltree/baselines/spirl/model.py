@@ -17,7 +17,6 @@ from typing import Literal
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from skilltree.baselines.spirl.gaussian import (
@@ -30,7 +29,7 @@ from skilltree.config.baselines import SpirlConfig
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import load_tensors, read_json, save_tensors, write_json
-from skilltree.models.skill_model import SkillModel, SkillModelConfig
+from skilltree.models.skill_model import SkillModel, SkillModelConfig, reconstruction_loss
 from skilltree.rl.critic import mlp
 
 
@@ -112,6 +111,8 @@ class SpirlModelConfig:
     """Hidden layers of the Gaussian prior MLP."""
     kl_weight: float = 5e-4
     """Weight of KL(q || N(0, I))."""
+    action_norm: Literal["none", "std"] = SkillModelConfig.action_norm
+    """Actions standardised for the encoder and the reconstruction loss, as in Stage 1."""
     feature_names: tuple[str, ...] | None = None
     """Observation feature names (kept for reports)."""
 
@@ -123,7 +124,7 @@ class SpirlModelConfig:
                    encoder_hidden=pretrain.encoder_hidden, decoder_hidden=pretrain.decoder_hidden,
                    decoder_layers=pretrain.decoder_layers, decoder_norm=pretrain.decoder_norm,
                    prior_hidden=spirl.prior_hidden, prior_layers=spirl.prior_layers,
-                   kl_weight=spirl.kl_weight,
+                   kl_weight=spirl.kl_weight, action_norm=pretrain.action_norm,
                    feature_names=None if feature_names is None else tuple(feature_names))
 
     def skill_model_config(self, latent_dim: int) -> SkillModelConfig:
@@ -157,6 +158,19 @@ class SpirlSkillModel(nn.Module):
         self.decoder = SkillModel(config.skill_model_config(d)).decoder
         self.prior = GaussianMLP(config.obs_dim, d, config.prior_hidden, config.prior_layers)
         self.normalizer = ObsNormalizer(config.obs_dim)
+        if config.action_norm == "std":  # only then: files written without it load strictly
+            self.register_buffer("act_mean", torch.zeros(config.act_dim))
+            self.register_buffer("act_std", torch.ones(config.act_dim))
+
+    @torch.no_grad()
+    def fit_normalization(self, observations: np.ndarray, actions: np.ndarray) -> None:
+        """Observation statistics, and with `action_norm='std'` those of the actions clipped to
+        [-1, 1], from the training data (the same statistics Stage 1's model takes)."""
+        self.normalizer.fit(observations)
+        if self.config.action_norm == "std":
+            stats = ObsNormalizer(self.config.act_dim).fit(np.clip(actions, -1.0, 1.0))
+            self.act_mean.copy_(stats.mean)
+            self.act_std.copy_(stats.std)
 
     def normalize_obs(self, obs: torch.Tensor | np.ndarray) -> torch.Tensor:
         return self.normalizer(obs)
@@ -166,6 +180,8 @@ class SpirlSkillModel(nn.Module):
         """Posterior (mean, log_std), each (B, D), from (B, >= h, obs) states, (B, h, act)."""
         act_win = torch.as_tensor(act_win, dtype=torch.float32).clamp(-1.0, 1.0)
         obs = self.normalize_obs(obs_win)[:, : act_win.shape[1]]
+        if self.config.action_norm == "std":
+            act_win = (act_win - self.act_mean) / self.act_std
         mean, raw = self.encoder(torch.cat([obs, act_win], dim=-1)).chunk(2, dim=-1)
         return mean, squash_log_std(raw)
 
@@ -188,7 +204,8 @@ class SpirlSkillModel(nn.Module):
         z = mean + torch.exp(log_std) * eps  # reparameterised posterior sample
         z_steps = z[:, None, :].expand(b, h, z.shape[-1]).reshape(b * h, -1)
         pred = self.decode(obs_win[:, :h].reshape(b * h, -1), z_steps)
-        recon = F.mse_loss(pred, act_win.reshape(b * h, -1).clamp(-1.0, 1.0))
+        recon = reconstruction_loss(pred, act_win.reshape(b * h, -1).clamp(-1.0, 1.0),
+                                    self.act_std if self.config.action_norm == "std" else None)
         kl = kl_to_standard_normal(mean, log_std).mean()
         prior_mean, prior_log_std = self.prior(self.normalize_obs(obs_win[:, 0]).detach())
         prior_kl = gaussian_kl(mean.detach(), log_std.detach(), prior_mean, prior_log_std).mean()

@@ -42,7 +42,8 @@ def pretrain_spirl(pretrain: PretrainConfig, spirl: SpirlConfig, episodes: Seque
     torch.manual_seed(pretrain.seed)
     model = SpirlSkillModel(SpirlModelConfig.from_configs(pretrain, spirl, obs_dim, act_dim,
                                                           feature_names))
-    model.normalizer.fit(np.concatenate([ep.observations for ep in train_eps]))
+    model.fit_normalization(np.concatenate([ep.observations for ep in train_eps]),
+                            np.concatenate([ep.actions for ep in train_eps]))
     model.train()
     opt = torch.optim.RAdam(model.parameters(), lr=pretrain.lr)
     gen = torch.Generator().manual_seed(pretrain.seed + 2)
