@@ -109,7 +109,10 @@ _KITCHEN_COMMON: dict[str, Any] = {
     "pretrain": {"num_skills": 16, "prior_depth": 6,
                  # 6,000 steps: more did not lower Kitchen's held-out action error
                  # (docs/design.md, "Franka Kitchen: horizon, experts and data").
-                 "steps": 6000},
+                 "steps": 6000,
+                 # Standardised actions: the +-1 fingers no longer dominate what the codes
+                 # encode (docs/design.md, "Stage 1: standardised actions").
+                 "action_norm": "std"},
     # delta 1.5 is the paper's Kitchen value. 600k env steps: the sparse reward waits on the
     # prior's exploration to find the first subtask, and simulation sets the pace of a Kitchen
     # run (docs/results/kitchen-mkbl-600k.md). The critic is two 256-wide layers, not the
@@ -152,10 +155,12 @@ def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
     """The paper's K and DC threshold, a depth-6 prior / policy tree, and budgets sized for the
     2-core machine: MuJoCo steps these scenes at ~100-250 steps/s per core (docs/design.md), so
     Stage 2 gets 100k env steps and distillation / evaluation fewer roll-outs than MiniKitchen.
-    600 play trajectories (the paper's data: 1,239 CALVIN, 2,331 Office)."""
+    600 play trajectories (the paper's data: 1,239 CALVIN, 2,331 Office). Stage 1 standardises
+    the actions, whose gripper dimension would otherwise carry half their variance."""
     return {
         "collect": {"episodes": 600},
-        "pretrain": {"num_skills": num_skills, "prior_depth": 6, "steps": 6000},
+        "pretrain": {"num_skills": num_skills, "prior_depth": 6, "steps": 6000,
+                     "action_norm": "std"},
         "train": {"delta": 1.5, "total_env_steps": 100_000, "critic_layers": 2,
                   "eval_every": 50_000, "checkpoint_every": 50_000},
         "distill": {"dc_threshold": dc_threshold, "episodes": 100, "dagger_rounds": 2,

@@ -53,8 +53,10 @@ def test_the_tiny_budget_is_smaller_for_these_presets_only():
         assert tiny.train.total_env_steps == 1600 and tiny.distill.episodes == 8
         assert tiny.distill.dc_min_fraction * tiny.distill.episodes >= 2  # our DC+D keeps >= 2
         assert (default.evaluate.episodes, default.train.eval_every) == (30, 50_000)
+        assert tiny.pretrain.action_norm == default.pretrain.action_norm == "std"
     kitchen = build_config("minikitchen", "tiny")
     assert (kitchen.evaluate.episodes, kitchen.train.num_envs) == (4, 4)
+    assert kitchen.pretrain.action_norm == "none"  # MiniKitchen keeps the paper's raw actions
 
 
 @pytest.mark.parametrize("env", list(FAMILIES))
