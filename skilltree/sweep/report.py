@@ -9,6 +9,7 @@ from typing import Any
 
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json, write_text
+from skilltree.runs import RunDir
 from skilltree.sweep.config import SweepConfig
 from skilltree.sweep.curves import (
     Curve,
@@ -20,11 +21,11 @@ from skilltree.sweep.curves import (
 from skilltree.sweep.depths import DepthSummary, depth_summaries
 from skilltree.sweep.efficiency import Efficiency, efficiency_markdown, sample_efficiency
 from skilltree.sweep.methods import MethodSpec
-from skilltree.sweep.plan import CELL_LOG, FAILED_MARKER, Cell, CellOutcome
+from skilltree.sweep.plan import CELL_LOG, DONE_STAGE, FAILED_MARKER, Cell, CellOutcome
 from skilltree.sweep.table import TableRow, aggregate_table, table_markdown
 from skilltree.sweep.table_json import (
     build_table_json,
-    git_commit,
+    cells_commit,
     machine_spec,
     table_json_markdown,
     write_table_json,
@@ -75,7 +76,9 @@ def write_report(sweep: SweepConfig, cells: Sequence[Cell],
                      for s in ("done", "skipped", "failed", "not run")}
     compute = sum(r["seconds"] or 0.0 for r in cell_records if r["status"] in ("done", "skipped"))
     table = build_table_json([c.key for c in cells], per_cell, protocol=sweep.protocol,
-                             commit=git_commit(), machine=machine_spec())
+                             commit=cells_commit([RunDir(c.run_dir).done_marker(DONE_STAGE)
+                                                 for c in finished]),
+                             machine=machine_spec())
     depths = depth_summaries(table)
     efficiency = sample_efficiency(cells, {c.key for c in finished}, methods)
     figures = plot_learning_curves(curves, sweep.root / "learning_curves")

@@ -235,6 +235,24 @@ def git_commit(where: Path | None = None) -> str:
     return commit if re.fullmatch(r"[0-9a-f]{40}", commit) else "unknown"
 
 
+def cells_commit(done_markers: Sequence[Path]) -> str:
+    """The commit the finished cells ran at, from their done markers: one hash when they agree,
+    else each hash (or "unrecorded", for markers written before cells recorded it) with its
+    number of cells. With no cell, this checkout's commit."""
+    counts: dict[str, int] = {}
+    for marker in done_markers:
+        try:
+            commit = read_json(marker).get("commit") or "unrecorded"
+        except ArtifactError:
+            commit = "unrecorded"
+        counts[commit] = counts.get(commit, 0) + 1
+    if not counts:
+        return git_commit()
+    if len(counts) == 1:
+        return next(iter(counts))
+    return ", ".join(f"{c} ({n} cell{'' if n == 1 else 's'})" for c, n in sorted(counts.items()))
+
+
 def machine_spec(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
     """One line naming the machine by spec, e.g. '2-core Intel(R) Xeon(R) CPU @ 2.20GHz, no
     GPU', so a table's timings can be read against the hardware that produced them."""

@@ -21,6 +21,7 @@ from skilltree.sweep.plan import (
     Cell,
     CellOutcome,
 )
+from skilltree.sweep.table_json import git_commit
 
 
 def init_worker() -> None:
@@ -61,7 +62,8 @@ def execute_cell(cell: Cell) -> CellOutcome:
         return CellOutcome(cell.env, cell.method, cell.seed, "failed", seconds,
                            str(cell.run_dir), error)
     seconds = time.perf_counter() - started
-    run_dir.mark_done(DONE_STAGE, cell.fingerprint, seconds=seconds, **ident)
+    run_dir.mark_done(DONE_STAGE, cell.fingerprint, seconds=seconds, commit=git_commit(),
+                      **ident)
     return CellOutcome(cell.env, cell.method, cell.seed, "done", seconds, str(cell.run_dir))
 
 
