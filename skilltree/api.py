@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from skilltree.config import Config, config_from_dict
-from skilltree.distill import DistilledTree
+from skilltree.distill import DistilledTree, ours_trees
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import PolicyResult
 from skilltree.explain.paths import DecisionStep, decision_path_text, decision_steps
@@ -48,7 +48,10 @@ POLICIES: dict[str, str] = {
 }
 """`act`/`explain` policy names -> the row names of the run's results table. `soft` samples from
 the soft tree's mixture, `greedy` takes its most likely skill, `hard` routes to one leaf; `d` and
-`dc+d` are the paper's distilled trees, `d-best`, `dc+d-best` and `dc+d+dagger` ours."""
+`dc+d` are the paper's distilled trees, `d-best`, `dc+d-best` and `dc+d+dagger` ours (`d-best`
+and `dc+d-best` name our trees under whichever `distill.criterion` the run used)."""
+_OURS = {"d-best": 0, "dc+d-best": 1}
+"""The `POLICIES` keys of our D and DC+D, whose row names follow the run's criterion."""
 
 
 @dataclass(frozen=True)
@@ -102,10 +105,16 @@ class Results:
 
     def row(self, name: str) -> PolicyResult:
         """The row named `name` (a table name like 'SkillTree DC+D' or a `POLICIES` key)."""
-        name = POLICIES.get(name, name)
+        wanted = POLICIES.get(name, name)
         for r in self.rows:
-            if r.name == name:
+            if r.name == wanted:
                 return r
+        if name in _OURS:  # a run whose `distill.criterion` is not `best`
+            prefix = wanted.split("(ours: ")[0] + "(ours: "
+            for r in self.rows:
+                if r.name.startswith(prefix):
+                    return r
+        name = wanted
         raise KeyError(f"no row {name!r}; rows: {', '.join(r.name for r in self.rows)}")
 
     def to_frame(self) -> Any:
@@ -164,8 +173,15 @@ class Run:
         a tree Stage 3 could not fit (see `results`) is absent."""
         return {t.name: t.tree for t in self._stored_trees.values() if t.tree is not None}
 
+    def _row_name(self, policy_name: str) -> str:
+        """The results row of `POLICIES` key `policy_name` in this run."""
+        if policy_name in _OURS:
+            return row_name(ours_trees(self.config.distill)[_OURS[policy_name]].name)
+        return POLICIES[policy_name]
+
     def _tree_of(self, policy_name: str) -> DistilledTree:
-        stored = self._stored_trees.get(POLICIES.get(policy_name, ""))
+        stored = (self._stored_trees.get(self._row_name(policy_name))
+                  if policy_name in POLICIES else None)
         if stored is None:
             raise SkillTreeError(f"policy {policy_name!r} is not a distilled tree of this run")
         if stored.tree is None:
@@ -178,11 +194,12 @@ class Run:
         tree, codebook = self._policy
         rows = run_policies(self.config, self.skill_model, tree, codebook, self.distilled, seed)
         by_name = {name: select for name, select, _, _ in rows}
-        if POLICIES[policy_name] not in by_name:
-            stored = self._stored_trees.get(POLICIES[policy_name])
+        wanted = self._row_name(policy_name)
+        if wanted not in by_name:
+            stored = self._stored_trees.get(wanted)
             why = "" if stored is None or stored.tree is not None else f": {stored.unavailable}"
-            raise SkillTreeError(f"this run has no {POLICIES[policy_name]!r} policy{why}")
-        return by_name[POLICIES[policy_name]]
+            raise SkillTreeError(f"this run has no {wanted!r} policy{why}")
+        return by_name[wanted]
 
     def _states(self, obs: Any) -> tuple[np.ndarray, bool]:
         x = np.asarray(obs, dtype=np.float32)

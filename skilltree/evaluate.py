@@ -11,7 +11,8 @@ states (one seed) with the same frozen decoder, so rows differ only in how skill
 - `SkillTree D` / `SkillTree DC+D`: the paper's distilled CARTs (k = tree(s), z = fine-tuned
   Z[k]): gini, DC+D on the roll-outs completing more than the preset's threshold, never lowered;
 - `SkillTree D (ours: best criterion)` / `SkillTree DC+D (ours: best criterion, threshold
-  fallback)`: the same with our distillation settings;
+  fallback)`: the same with our distillation settings (named after `distill.criterion`, `best`
+  by default);
 - `SkillTree DC+D+DAgger`: our DC+D refitted on its own roll-outs' states, labelled by the policy.
 
 A row that could not be produced (the paper's DC+D when too few roll-outs pass its threshold)

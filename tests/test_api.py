@@ -110,3 +110,27 @@ def test_an_unavailable_tree_says_why(run) -> None:
         run.explain(state, policy="dc+d")
     with pytest.raises(SkillTreeError, match="not lowered"):
         run.act(state, policy="dc+d")
+
+
+def test_our_trees_are_named_after_the_criterion_the_run_used(tiny_datasets, tmp_path) -> None:
+    """Re-distilled with `--distill.criterion gini`, our rows say gini, and the `d-best` and
+    `dc+d-best` keys still reach them."""
+    import shutil
+
+    from skilltree.cli import main
+
+    runs = tmp_path / "runs"
+    shutil.copytree(tiny_datasets[2], runs / tiny_datasets[2].name)
+    flags = ["--budget", "tiny", "--runs-root", str(runs), "--no-progress",
+             "--distill.criterion", "gini"]
+    assert main(["distill", *flags]) == 0 and main(["evaluate", *flags]) == 0
+    gini = skilltree.load(runs / tiny_datasets[2].name)
+    names = [r.name for r in gini.results.rows]
+    assert "SkillTree DC+D (ours: gini criterion, threshold fallback)" in names
+    assert not any("best criterion" in n for n in names)
+    assert gini.results.row("dc+d-best").name.startswith("SkillTree DC+D (ours: gini")
+    tree = gini.distilled["DC+D (ours: gini criterion, threshold fallback)"]
+    assert tree.estimator.criterion == "gini"
+    states = load_tensors(gini.path / "checkpoints" / "distill_rollouts.safetensors",
+                          as_numpy=True)["states"][:5]
+    np.testing.assert_array_equal(gini.act(states, policy="dc+d-best"), tree.predict(states))

@@ -29,7 +29,8 @@ class DistillConfig:
     """CART depth of every row's tree (the paper's and ours); 6 gives at most 64 leaves, the
     paper's complexity budget."""
     criterion: Literal["best", "gini", "entropy", "log_loss"] = "best"
-    """Split criterion of OUR trees ("D (ours: ...)", "DC+D (ours: ...)", "DC+D+DAgger"); the
+    """Split criterion of OUR trees, whose rows it names ("D (ours: gini criterion)", ...;
+    DC+D+DAgger too); the
     paper's D and DC+D rows and the depth sweep always use gini and ignore it. "best" fits one
     tree with gini and one with entropy and keeps the one that agrees more with its training
     targets (ties: gini), at the same depth budget. Greedy CART is myopic: on some roll-out

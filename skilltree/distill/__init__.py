@@ -47,6 +47,7 @@ from skilltree.distill.variants import (
     depth_trees,
     fit_depth_sweep,
     fit_trees,
+    ours_trees,
     paper_settings,
     planned_trees,
 )
@@ -75,5 +76,6 @@ __all__ = [
     "fit_trees",
     "min_trajectories_to_split",
     "paper_settings",
+    "ours_trees",
     "planned_trees",
 ]

@@ -62,9 +62,20 @@ DAGGER = TreeSpec("DC+D+DAgger", "distilled_DCD_dagger", paper=False, cleaned=Tr
 """Ours: our DC+D refitted on the states its own roll-outs visit, labelled by the policy."""
 
 
+def ours_trees(config: DistillConfig) -> tuple[TreeSpec, TreeSpec]:
+    """Our D and DC+D, named after the criterion `config` fits them with: `OURS_D`, `OURS_DCD`
+    at the default `best`, so a row's name always says which criterion made it."""
+    if config.criterion == "best":
+        return OURS_D, OURS_DCD
+    c = config.criterion
+    return (replace(OURS_D, name=f"D (ours: {c} criterion)", slug=f"distilled_D_{c}"),
+            replace(OURS_DCD, name=f"DC+D (ours: {c} criterion, threshold fallback)",
+                    slug=f"distilled_DCD_{c}"))
+
+
 def planned_trees(config: DistillConfig) -> tuple[TreeSpec, ...]:
     """The trees of the results table, in its order (the paper's first, the refined last)."""
-    return (PAPER_D, PAPER_DCD, OURS_D, OURS_DCD) + ((DAGGER,) if config.dagger_rounds else ())
+    return (PAPER_D, PAPER_DCD, *ours_trees(config)) + ((DAGGER,) if config.dagger_rounds else ())
 
 
 def depth_trees(config: DistillConfig) -> tuple[TreeSpec, ...]:
@@ -115,11 +126,12 @@ def fit_trees(data: HighLevelDataset, feature_names: Sequence[str],
                 config.dc_threshold if spec.paper else ours_dc)
             fitted[spec.name] = _fit(spec, data, feature_names, skill_names, config, threshold)
             continue
-        start = fitted[OURS_DCD.name]
+        ours_dcd = ours_trees(config)[1]
+        start = fitted[ours_dcd.name]
         settings = replace(config, dc_threshold=ours_dc)
         if start.tree is None:
             fitted[spec.name] = _unavailable(spec, data, settings, config,
-                                             f"its start tree, {OURS_DCD.name}, is n/a: "
+                                             f"its start tree, {ours_dcd.name}, is n/a: "
                                              f"{start.unavailable}")
             continue
         tree, report = distill_with_dagger(data, feature_names, skill_names, settings, rollout,

@@ -53,8 +53,10 @@ POLICY_KEYS: dict[str, str] = {
     "BC+SAC (deterministic)": "bc-sac-deterministic",
 }
 """METHOD key of each policy name in results.json rows; the depth sweep's `SkillTree DC+D depth
-<d>` get `dc+d-depth<d>`, other names `slug(name)`."""
+<d>` get `dc+d-depth<d>`, our trees under another criterion c `d-<c>` and `dc+d-<c>`, other
+names `slug(name)`."""
 _DEPTH_ROW = re.compile(r"^SkillTree DC\+D depth (\d+)$")
+_OURS_ROW = re.compile(r"^SkillTree (D|DC\+D) \(ours: (\w+) criterion(?:, threshold fallback)?\)$")
 
 CellKey = tuple[str, str, int]
 """(env, method, seed) of a planned cell."""
@@ -70,6 +72,9 @@ def policy_key(policy: str) -> str:
     depth = _DEPTH_ROW.match(policy)
     if depth is not None:
         return DEPTH_METHOD.format(int(depth.group(1)))
+    ours = _OURS_ROW.match(policy)
+    if ours is not None:  # our trees under any criterion: d-<criterion>, dc+d-<criterion>
+        return f"{ours.group(1).lower()}-{ours.group(2)}"
     return POLICY_KEYS.get(policy) or slug(policy)
 
 

@@ -21,6 +21,7 @@ from skilltree.distill import (
     fit_distilled_tree,
     fit_trees,
     min_trajectories_to_split,
+    ours_trees,
     paper_settings,
 )
 from skilltree.errors import SkillTreeError
@@ -97,7 +98,12 @@ def test_the_papers_rows_use_gini_and_most_likely_labels_whatever_ours_are_set_t
         direct, _ = fit_distilled_tree(data, NAMES, SKILLS, DistillConfig(dc_threshold=cleaned,
                                                                           criterion="gini"))
         assert f.tree.to_json() == direct.to_json()
-    for name in (OURS_D.name, OURS_DCD.name):
+    # Our rows are named after the criterion they were fitted with, not after the default.
+    ours = ours_trees(cfg)
+    assert [t.name for t in ours] == ["D (ours: entropy criterion)",
+                                      "DC+D (ours: entropy criterion, threshold fallback)"]
+    assert list(fitted) == [PAPER_D.name, PAPER_DCD.name, *(t.name for t in ours)]
+    for name in (t.name for t in ours):
         f = fitted[name]
         assert f.report["criterion"] == "entropy" and f.report["labels"] == "sampled"
         assert f.tree.estimator.min_samples_leaf == 7
@@ -106,6 +112,14 @@ def test_the_papers_rows_use_gini_and_most_likely_labels_whatever_ours_are_set_t
     for name in (PAPER_D.name, PAPER_DCD.name):
         assert best[name].tree.to_json() == fitted[name].tree.to_json()
     assert set(best[OURS_D.name].report["criterion_train_agreement"]) == {"gini", "entropy"}
+    assert ours_trees(DistillConfig()) == (OURS_D, OURS_DCD)
+    # DAgger starts from our DC+D under its own name.
+    dagger = _by_name(fit_trees(data, NAMES, SKILLS,
+                                DistillConfig(dc_threshold=2, criterion="gini", dagger_rounds=1,
+                                              dagger_episodes=4),
+                                lambda tree, r: _rollouts([3, 2, 4, 3], seed=60 + r)))
+    assert "DC+D (ours: gini criterion, threshold fallback)" in dagger
+    assert dagger[DAGGER.name].tree is not None
 
 
 def test_dagger_starts_from_our_dcd_and_is_na_when_it_is():

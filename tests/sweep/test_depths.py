@@ -73,8 +73,10 @@ def test_depth_rows_and_our_rows_get_their_own_methods_and_na_is_null():
                                 "leaves": [7.0, 8.0, None]}
     assert [policy_key(n) for n in ("SkillTree D (ours: best criterion)",
                                     "SkillTree DC+D (ours: best criterion, threshold fallback)",
-                                    "SkillTree DC+D depth 4", "SkillTree DC+D+DAgger")] == [
-        "d-best", "dc+d-best", "dc+d-depth4", "dc+d-dagger"]
+                                    "SkillTree DC+D depth 4", "SkillTree DC+D+DAgger",
+                                    "SkillTree D (ours: gini criterion)",
+                                    "SkillTree DC+D (ours: entropy criterion, threshold fallback)")
+            ] == ["d-best", "dc+d-best", "dc+d-depth4", "dc+d-dagger", "d-gini", "dc+d-entropy"]
 
 
 def test_the_smallest_tree_within_5_percent_uses_the_seeds_that_have_every_depth():
