@@ -25,7 +25,8 @@ from skilltree.sweep.plan import CELL_LOG, DONE_STAGE, FAILED_MARKER, Cell, Cell
 from skilltree.sweep.table import TableRow, aggregate_table, table_markdown
 from skilltree.sweep.table_json import (
     build_table_json,
-    cells_commit,
+    cells_value,
+    git_commit,
     machine_spec,
     table_json_markdown,
     write_table_json,
@@ -75,10 +76,10 @@ def write_report(sweep: SweepConfig, cells: Sequence[Cell],
     status_counts = {s: sum(r["status"] == s for r in cell_records)
                      for s in ("done", "skipped", "failed", "not run")}
     compute = sum(r["seconds"] or 0.0 for r in cell_records if r["status"] in ("done", "skipped"))
+    markers = [RunDir(c.run_dir).done_marker(DONE_STAGE) for c in finished]
     table = build_table_json([c.key for c in cells], per_cell, protocol=sweep.protocol,
-                             commit=cells_commit([RunDir(c.run_dir).done_marker(DONE_STAGE)
-                                                 for c in finished]),
-                             machine=machine_spec())
+                             commit=cells_value(markers, "commit", git_commit()),
+                             machine=cells_value(markers, "machine", machine_spec()))
     depths = depth_summaries(table)
     efficiency = sample_efficiency(cells, {c.key for c in finished}, methods)
     figures = plot_learning_curves(curves, sweep.root / "learning_curves")

@@ -240,22 +240,22 @@ def git_commit(where: Path | None = None) -> str:
     return commit if re.fullmatch(r"[0-9a-f]{40}", commit) else "unknown"
 
 
-def cells_commit(done_markers: Sequence[Path]) -> str:
-    """The commit the finished cells ran at, from their done markers: one hash when they agree,
-    else each hash (or "unrecorded", for markers written before cells recorded it) with its
-    number of cells. With no cell, this checkout's commit."""
+def cells_value(done_markers: Sequence[Path], key: str, current: str) -> str:
+    """What the finished cells' done markers record under `key` (the commit or the machine they
+    ran on): the value when they agree, else each value (or "unrecorded", for markers written
+    before cells recorded it) with its number of cells; with no cell, `current`."""
     counts: dict[str, int] = {}
     for marker in done_markers:
         try:
-            commit = read_json(marker).get("commit") or "unrecorded"
+            value = read_json(marker).get(key) or "unrecorded"
         except ArtifactError:
-            commit = "unrecorded"
-        counts[commit] = counts.get(commit, 0) + 1
+            value = "unrecorded"
+        counts[value] = counts.get(value, 0) + 1
     if not counts:
-        return git_commit()
+        return current
     if len(counts) == 1:
         return next(iter(counts))
-    return ", ".join(f"{c} ({n} cell{'' if n == 1 else 's'})" for c, n in sorted(counts.items()))
+    return ", ".join(f"{v} ({n} cell{'' if n == 1 else 's'})" for v, n in sorted(counts.items()))
 
 
 def machine_spec(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:

@@ -21,7 +21,7 @@ from skilltree.sweep.plan import (
     Cell,
     CellOutcome,
 )
-from skilltree.sweep.table_json import git_commit
+from skilltree.sweep.table_json import git_commit, machine_spec
 
 
 def init_worker() -> None:
@@ -63,7 +63,7 @@ def execute_cell(cell: Cell) -> CellOutcome:
                            str(cell.run_dir), error)
     seconds = time.perf_counter() - started
     run_dir.mark_done(DONE_STAGE, cell.fingerprint, seconds=seconds, commit=git_commit(),
-                      **ident)
+                      machine=machine_spec(), **ident)
     return CellOutcome(cell.env, cell.method, cell.seed, "done", seconds, str(cell.run_dir))
 
 

@@ -35,7 +35,7 @@ from skilltree.sweep import (
     table_markdown,
 )
 from skilltree.sweep.plan import next_ready
-from skilltree.sweep.table_json import cells_commit, git_commit
+from skilltree.sweep.table_json import cells_value, git_commit, machine_spec
 
 CURVE_STEPS = (0, 1000, 2000)
 
@@ -259,9 +259,10 @@ def test_sweep_runs_each_cell_once_and_skips_finished_cells(tmp_path):
     assert "fake method output" in (root / "fake-a" / "seed0" / "sweep.log").read_text()
     # Each cell records the commit it ran at, and the table reports the cells' commit.
     commit = json.loads((root / "fake-a" / "seed0" / "sweep.done.json").read_text())["commit"]
-    assert commit == git_commit()
+    marker = json.loads((root / "fake-a" / "seed0" / "sweep.done.json").read_text())
+    assert commit == git_commit() and marker["machine"] == machine_spec()
     table = json.loads((tmp_path / "runs" / "s" / "table.json").read_text())
-    assert table["commit"] == commit
+    assert (table["commit"], table["machine"]) == (commit, marker["machine"])
 
     again = run_sweep(sweep_config(tmp_path), methods)
     assert again["counts"] == {"done": 0, "skipped": 4, "failed": 0, "not run": 0}
@@ -474,18 +475,18 @@ def test_tiny_sweep_with_baselines_reuses_the_runs_it_shares(tmp_path, monkeypat
     assert methods == {"skilltree", "spirl", "vq-spirl", "bc-sac", "cart"}
 
 
-def test_cells_commit_names_each_commit_the_finished_cells_ran_at(tmp_path):
+def test_cells_value_names_each_commit_the_finished_cells_ran_at(tmp_path):
     def marker(name, **fields):
         path = tmp_path / f"{name}.done.json"
         path.write_text(json.dumps({"stage": "sweep", **fields}))
         return path
 
     a1, a2 = marker("a1", commit="a" * 40), marker("a2", commit="a" * 40)
-    assert cells_commit([a1, a2]) == "a" * 40
+    assert cells_value([a1, a2], "commit", "now") == "a" * 40
     old, b = marker("old"), marker("b", commit="b" * 40)
-    assert cells_commit([a1, a2, b, old]) == (
+    assert cells_value([a1, a2, b, old], "commit", "now") == (
         f"{'a' * 40} (2 cells), {'b' * 40} (1 cell), unrecorded (1 cell)")
-    assert cells_commit([]) == git_commit()
+    assert cells_value([], "commit", "now") == "now"
 
 
 def test_aggregate_table_averages_out_of_order_over_the_seeds_that_recorded_it():
