@@ -106,16 +106,12 @@ class Results:
     def row(self, name: str) -> PolicyResult:
         """The row named `name` (a table name like 'SkillTree DC+D' or a `POLICIES` key)."""
         wanted = POLICIES.get(name, name)
+        # Our trees are named after the run's criterion: any "... (ours: <criterion> ...)" row.
+        prefix = wanted.split("(ours: ")[0] + "(ours: " if name in _OURS else None
         for r in self.rows:
-            if r.name == wanted:
+            if r.name == wanted or (prefix is not None and r.name.startswith(prefix)):
                 return r
-        if name in _OURS:  # a run whose `distill.criterion` is not `best`
-            prefix = wanted.split("(ours: ")[0] + "(ours: "
-            for r in self.rows:
-                if r.name.startswith(prefix):
-                    return r
-        name = wanted
-        raise KeyError(f"no row {name!r}; rows: {', '.join(r.name for r in self.rows)}")
+        raise KeyError(f"no row {wanted!r}; rows: {', '.join(r.name for r in self.rows)}")
 
     def to_frame(self) -> Any:
         """The table as a pandas DataFrame, one row per policy (needs pandas)."""

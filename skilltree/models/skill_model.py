@@ -162,6 +162,18 @@ class SkillLosses(NamedTuple):
     """(B,) long code indices."""
 
 
+def dataset_moments(x: np.ndarray | torch.Tensor, dim: int, eps: float,
+                    what: str = "values") -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-feature float32 mean and std of (N, dim) data, computed in float64; a std below `eps`
+    becomes 1, so a near-constant feature is only centred."""
+    x = torch.as_tensor(np.asarray(x), dtype=torch.float64)
+    if x.dim() != 2 or x.shape[1] != dim:
+        raise ValueError(f"expected (N, {dim}) {what}, got {tuple(x.shape)}")
+    mean, std = x.mean(0), x.std(0, unbiased=False)
+    std = torch.where(std < eps, torch.ones_like(std), std)
+    return mean.float(), std.float()
+
+
 def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
                         act_std: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared action error over rows and dimensions; with `act_std` (act_dim,) each
@@ -275,26 +287,18 @@ class SkillModel(nn.Module):
         """Set the observation mean/std from (N, obs_dim) dataset states (float64 statistics),
         and, with `action_norm='std'` (where they are required), the action mean/std from
         (M, act_dim) dataset actions clipped to [-1, 1] as the model reads them."""
-        mean, std = self._moments(observations, self.config.obs_dim, "observations")
+        eps = self.config.norm_eps
+        mean, std = dataset_moments(observations, self.config.obs_dim, eps, "observations")
         self.obs_mean.copy_(mean)
         self.obs_std.copy_(std)
         if self.config.action_norm == "std":
             if actions is None:
                 raise ValueError("action_norm='std' needs the dataset's actions")
             act = torch.as_tensor(np.asarray(actions), dtype=torch.float64).clamp(-1.0, 1.0)
-            mean, std = self._moments(act, self.config.act_dim, "actions")
+            mean, std = dataset_moments(act, self.config.act_dim, eps, "actions")
             self.act_mean.copy_(mean)
             self.act_std.copy_(std)
         return self
-
-    def _moments(self, x: np.ndarray | torch.Tensor, dim: int,
-                 what: str) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.as_tensor(np.asarray(x), dtype=torch.float64)
-        if x.dim() != 2 or x.shape[1] != dim:
-            raise ValueError(f"expected (N, {dim}) {what}, got {tuple(x.shape)}")
-        mean, std = x.mean(0), x.std(0, unbiased=False)
-        std = torch.where(std < self.config.norm_eps, torch.ones_like(std), std)
-        return mean.float(), std.float()
 
     def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor:
         """(obs - mean) / std with the dataset statistics; any leading shape, last dim obs_dim."""

@@ -36,8 +36,6 @@ POLICY_KEYS: dict[str, str] = {
     "SkillTree (hard)": "skilltree-hard",
     "SkillTree D": "d",
     "SkillTree DC+D": "dc+d",
-    "SkillTree D (ours: best criterion)": "d-best",
-    "SkillTree DC+D (ours: best criterion, threshold fallback)": "dc+d-best",
     "SkillTree DC+D+DAgger": "dc+d-dagger",
     "Prior (reference)": "skilltree-prior",
     "VQ-SPiRL": "vq-spirl",
@@ -53,8 +51,8 @@ POLICY_KEYS: dict[str, str] = {
     "BC+SAC (deterministic)": "bc-sac-deterministic",
 }
 """METHOD key of each policy name in results.json rows; the depth sweep's `SkillTree DC+D depth
-<d>` get `dc+d-depth<d>`, our trees under another criterion c `d-<c>` and `dc+d-<c>`, other
-names `slug(name)`."""
+<d>` get `dc+d-depth<d>`, our trees under criterion c `d-<c>` and `dc+d-<c>` (`d-best` and
+`dc+d-best` at the default), other names `slug(name)`."""
 _DEPTH_ROW = re.compile(r"^SkillTree DC\+D depth (\d+)$")
 _OURS_ROW = re.compile(r"^SkillTree (D|DC\+D) \(ours: (\w+) criterion(?:, threshold fallback)?\)$")
 

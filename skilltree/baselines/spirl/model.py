@@ -29,7 +29,12 @@ from skilltree.config.baselines import SpirlConfig
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import load_tensors, read_json, save_tensors, write_json
-from skilltree.models.skill_model import SkillModel, SkillModelConfig, reconstruction_loss
+from skilltree.models.skill_model import (
+    SkillModel,
+    SkillModelConfig,
+    dataset_moments,
+    reconstruction_loss,
+)
 from skilltree.rl.critic import mlp
 
 
@@ -71,10 +76,9 @@ class ObsNormalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, observations: np.ndarray) -> ObsNormalizer:
-        obs = torch.as_tensor(np.asarray(observations), dtype=torch.float64)
-        mean, std = obs.mean(0), obs.std(0, unbiased=False)
-        self.mean.copy_(mean.float())
-        self.std.copy_(torch.where(std < self.eps, torch.ones_like(std), std).float())
+        mean, std = dataset_moments(observations, self.mean.shape[0], self.eps, "observations")
+        self.mean.copy_(mean)
+        self.std.copy_(std)
         return self
 
     def forward(self, obs: torch.Tensor | np.ndarray) -> torch.Tensor:
@@ -168,9 +172,10 @@ class SpirlSkillModel(nn.Module):
         [-1, 1], from the training data (the same statistics Stage 1's model takes)."""
         self.normalizer.fit(observations)
         if self.config.action_norm == "std":
-            stats = ObsNormalizer(self.config.act_dim).fit(np.clip(actions, -1.0, 1.0))
-            self.act_mean.copy_(stats.mean)
-            self.act_std.copy_(stats.std)
+            mean, std = dataset_moments(np.clip(actions, -1.0, 1.0), self.config.act_dim,
+                                        self.normalizer.eps, "actions")
+            self.act_mean.copy_(mean)
+            self.act_std.copy_(std)
 
     def normalize_obs(self, obs: torch.Tensor | np.ndarray) -> torch.Tensor:
         return self.normalizer(obs)
