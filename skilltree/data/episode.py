@@ -33,6 +33,10 @@ class Episode:
     """Episode index within its dataset."""
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     """Other per-step arrays (length T), e.g. the expert's phase."""
+    reset_seed: int | None = None
+    """The seed whose `env.reset(seed=...)` on the recording env gave `observations[0]`, or None.
+    It restores the simulator state and its noise stream exactly, which an observation cannot;
+    written as the Minari episode's `seed`."""
 
     @property
     def length(self) -> int:

@@ -275,6 +275,9 @@ def _read_raw_episode(file: h5py.File, i: int, src: str) -> dict[str, Any]:
                     continue
                 raise dataset_error(src, i, current, "missing")
             raw[current] = _read_node(group[current])
+        current = "seed"
+        seed = group.attrs.get("seed")
+        raw["seed"] = None if seed is None else int(seed)
         return raw
     except DatasetError:
         raise
@@ -385,6 +388,7 @@ def _assemble(
         subtasks=subtasks,
         id=i,
         extras=extras,
+        reset_seed=raw.get("seed"),
     )
     return episode, names
 

@@ -191,6 +191,7 @@ def _episode_buffer(ep: Episode, index: int, source: str) -> EpisodeBuffer:
         terminations=np.asarray(ep.terminations, dtype=bool),
         truncations=np.asarray(ep.truncations, dtype=bool),
         infos=infos or None,
+        seed=None if ep.reset_seed is None else int(ep.reset_seed),
     )
 
 

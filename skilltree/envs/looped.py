@@ -5,6 +5,7 @@ a time, so their batch is a loop over N Gymnasium envs. Each env exposes `tasks`
 `feature_names`, `reset(seed=)`, `step(action)` with the info keys `subtask_done` (name ->
 bool), `tasks_completed`, `num_completed`, `elapsed` and, on a fault, `fault`;
 `reset_to_observation(obs, seed=)` and `get_state()` / `set_state(state)`.
+`reset_to_seeds(seeds)` restarts recorded episodes exactly (`Episode.reset_seed`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import numpy as np
 class LoopedBatchEnv:
     """N envs of one family behind the batched-env protocol (as `BatchedMiniKitchen`):
     `reset(seed, mask)`, `step(actions)` with array infos, no auto-reset,
-    `reset_to_observations(obs, mask)`, `get_state() / set_state(state)`.
+    `reset_to_observations(obs, mask)`, `get_state() / set_state(state)`, and
+    `reset_to_seeds(seeds, mask)`.
 
     Every `reset` and `reset_to_observations` draws one seed per env from the batch's own
     generator (seeded by `seed`, or by `reset`'s `seed`), masked rows included, so which rows
@@ -67,6 +69,16 @@ class LoopedBatchEnv:
         seeds = self._rng.integers(0, 2**31, self.num_envs)
         for i in self._rows(mask):
             self._obs[i] = self.envs[i].reset_to_observation(obs[i], seed=int(seeds[i]))
+        return self._obs.copy()
+
+    def reset_to_seeds(self, seeds: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Reset env i (or those where `mask` is True) with `reset(seed=seeds[i])`, as the
+        recording env was; the batch's own generator is not used."""
+        seeds = np.asarray(seeds)
+        if seeds.shape != (self.num_envs,):
+            raise ValueError(f"expected {self.num_envs} seeds, got shape {seeds.shape}")
+        for i in self._rows(mask):
+            self._obs[i] = self.envs[i].reset(seed=int(seeds[i]))[0]
         return self._obs.copy()
 
     def step(self, actions: np.ndarray):

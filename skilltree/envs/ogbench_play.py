@@ -175,7 +175,8 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
         return "fault" in info or len(actions) >= max_steps
 
     options = {} if start is None else {"start": start}
-    obs, _ = env.reset(seed=int(rng.integers(2**31)), options=options)
+    reset_seed = int(rng.integers(2**31))
+    obs, _ = env.reset(seed=reset_seed, options=options)
     observations.append(obs)
     idle = np.zeros(5, dtype=np.float32)
     ended = False
@@ -214,11 +215,13 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
         obs, _, _, _, step_info = env.step(idle)
         if record(obs, idle, -1, step_info):
             break
-    return _result(env, spec, observations, actions, labels, done_rows, attempted, fault)
+    # A fixed `start` is a reset option, which the reset seed alone does not reproduce.
+    return _result(env, spec, observations, actions, labels, done_rows, attempted, fault,
+                   reset_seed if start is None else None)
 
 
 def _result(env, spec: PlayFamily, observations, actions, labels, done_rows, attempted,
-            fault) -> PlayResult:
+            fault, reset_seed: int | None = None) -> PlayResult:
     names = env.subtasks
     length = len(actions)
     labels_arr = np.asarray(labels, dtype=np.int64)
@@ -234,6 +237,7 @@ def _result(env, spec: PlayFamily, observations, actions, labels, done_rows, att
         truncations=truncations,
         subtasks=labels_arr,
         extras={"subtask_done": done_arr},
+        reset_seed=reset_seed,
     )
     first = np.where(done_arr.any(axis=0), done_arr.argmax(axis=0), length)
     events = tuple(names[i] for i in np.argsort(first, kind="stable") if first[i] < length)

@@ -41,7 +41,7 @@ import numpy as np
 
 from skilltree.envs.reset_seeding import Plan, ResetSeeding
 from skilltree.envs.tasks import env_mask
-from skilltree.errors import EnvWorkerError
+from skilltree.errors import EnvWorkerError, SkillTreeError
 
 EnvMaker = Callable[[int], Any]
 """``make(num_envs)`` -> the family's serial batched env of that many envs. Workers are started
@@ -148,6 +148,21 @@ class ParallelEnv:
         mask = self._mask(mask)
         self._scatter("reset_to_observations",
                       self.seeding.plan_reset_to_observations(self._rng, obs, mask), mask)
+        return self._obs.copy()
+
+    def reset_to_seeds(self, seeds: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Reset env i (or those where `mask` is True) with its own `seeds[i]`, as the serial
+        env's `reset_to_seeds`; only for families seeded per env (`PerEnvSeeding`)."""
+        self._check_idle()
+        plan_seeds = getattr(self.seeding, "plan_reset_to_seeds", None)
+        if plan_seeds is None:
+            raise SkillTreeError(f"{type(self.seeding).__name__} envs have no per-env seeded "
+                                 "reset (reset_to_seeds)")
+        seeds = np.asarray(seeds)
+        if seeds.shape != (self.num_envs,):
+            raise ValueError(f"expected {self.num_envs} seeds, got shape {seeds.shape}")
+        mask = self._mask(mask)
+        self._scatter("reset", plan_seeds(seeds, mask), mask)
         return self._obs.copy()
 
     def step(self, actions: np.ndarray) -> tuple[

@@ -92,6 +92,10 @@ class PerEnvSeeding:
         return {"obs": np.asarray(obs, dtype=np.float32),
                 "seeds": rng.integers(0, 2**31, len(mask))}
 
+    def plan_reset_to_seeds(self, seeds: np.ndarray, mask: np.ndarray) -> Plan:
+        """The caller's per-env seeds as a reset plan (`reset_to_seeds`)."""
+        return {"seeds": np.asarray(seeds, dtype=np.int64)}
+
     def apply_reset(self, env: Any, plan: Plan, mask: np.ndarray, obs: np.ndarray) -> None:
         for j in np.flatnonzero(mask):
             obs[j] = env.envs[j].reset(seed=int(plan["seeds"][j]))[0]

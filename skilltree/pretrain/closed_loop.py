@@ -34,6 +34,15 @@ def _subtask_names(n: int) -> list[str]:
     return [f"subtask_{j}" for j in range(n)]
 
 
+def _has_seeded_reset(env: Any) -> bool:
+    """Whether `env.reset_to_seeds` works: a `ParallelEnv` has it only for families seeded
+    per env."""
+    seeding = getattr(env, "seeding", None)
+    if seeding is not None and not hasattr(seeding, "plan_reset_to_seeds"):
+        return False
+    return callable(getattr(env, "reset_to_seeds", None))
+
+
 Policy = Callable[[np.ndarray, int, slice], np.ndarray]
 """`policy(obs, t, rows) -> actions`: the (len(rows), act_dim) actions at step t of the
 demonstrations `rows` (a slice into the list given to `closed_loop_replay`), from their envs'
@@ -105,9 +114,14 @@ def closed_loop_replay(
     """Run `policy` from each demonstration's first state for its length; count the subtasks
     it completes again.
 
-    Each env is reset to the demonstration's first state (`reset_to_observations`), all
-    demonstrations batched. The demonstration's own completions come from replaying its
-    recorded actions open loop from the same start state. Reported: the fraction of
+    Each env is reset to the demonstration's first state, all demonstrations batched: exactly,
+    by `reset_to_seeds`, where the demonstration has a `reset_seed`, the env that method, and
+    the seeded reset reproduces the recorded first observation; otherwise from the observation
+    (`reset_to_observations`), which misses what it does not show (object velocities,
+    simulator noise). The demonstration's own completions come from replaying its recorded
+    actions open loop from the same start state; where the data records its completions
+    (`extras["subtask_done"]`) the report says how many of them this reference recovers.
+    Reported: the fraction of
     (demonstration, subtask) completions that the policy also achieves (within the
     demonstration's length), overall, per subtask and by the position of the subtask in the
     demonstration's completion order; the fraction of demonstrations fully reproduced; extra
@@ -125,9 +139,23 @@ def closed_loop_replay(
     make_env = env_factory or _default_env_factory
 
     first_obs = np.stack([ep.observations[0] for ep in demos]).astype(np.float32)
+    seeds = np.array([-1 if ep.reset_seed is None else ep.reset_seed for ep in demos])
+    exact = np.zeros(n, dtype=bool)
     padded_actions = np.zeros((n, t_max, demos[0].actions.shape[1]), dtype=np.float32)
     for i, ep in enumerate(demos):
         padded_actions[i, : ep.length] = ep.actions
+
+    def start(env: Any, rows: slice) -> np.ndarray:
+        """Reset the batch to the demonstrations' first states; mark the exact ones."""
+        obs = env.reset_to_observations(first_obs[rows])
+        seeded = seeds[rows] >= 0
+        if seeded.any() and _has_seeded_reset(env):
+            obs = env.reset_to_seeds(np.where(seeded, seeds[rows], 0), mask=seeded)
+            same = np.all(np.abs(obs - first_obs[rows]) <= 1e-6, axis=1)
+            exact[rows] = seeded & same
+            if (seeded & ~same).any():  # another env than the recording one: no exact start
+                obs = env.reset_to_observations(first_obs[rows], mask=seeded & ~same)
+        return obs
 
     def run(act: Policy) -> np.ndarray:
         """(N, S) step at which each subtask was first completed within the demo's length, or
@@ -138,7 +166,7 @@ def closed_loop_replay(
             steps = int(lengths[rows].max())
             env = make_env(rows.stop - rows.start, steps + 1)
             try:
-                obs = env.reset_to_observations(first_obs[rows])
+                obs = start(env, rows)
                 first = None
                 for t in range(steps):
                     obs, _, _, _, info = env.step(act(obs, t, rows))
@@ -179,8 +207,16 @@ def closed_loop_replay(
         for j, name in enumerate(names)
     }
     full = np.all(policy_done | ~demo_done, axis=1)[demo_done.any(1)]  # 0 of 0 is no success
+    recorded: dict[str, Any] = {}
+    if all("subtask_done" in ep.extras for ep in demos):
+        rec = np.stack([np.asarray(ep.extras["subtask_done"], dtype=bool).any(0) for ep in demos])
+        if rec.shape == demo_done.shape:
+            recorded = {"recorded_completions": int(rec.sum()),
+                        "reference_recovers": int((rec & demo_done).sum())}
     return {
         "episodes": n,
+        "exact_starts": int(exact.sum()),
+        **recorded,
         "demo_completions": int(wanted),
         "reproduced_completions": int(hit),
         "reproduction_rate": float(hit / wanted) if wanted else None,

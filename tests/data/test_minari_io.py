@@ -54,6 +54,7 @@ def make_episodes(seed: int = 0, lengths=LENGTHS) -> list[Episode]:
             id=i,
             extras={"phase": rng.integers(0, 4, t).astype(np.int32),
                     "progress": rng.random((t, 2))},
+            reset_seed=None if i == 2 else 1000 + i,
         ))
     return episodes
 
@@ -84,7 +85,7 @@ def assert_same_episodes(got: list[Episode], want: list[Episode]) -> None:
         np.testing.assert_array_equal(g.terminations, w.terminations)
         np.testing.assert_array_equal(g.truncations, w.truncations)
         np.testing.assert_array_equal(g.subtasks, w.subtasks)
-        assert g.id == w.id
+        assert g.id == w.id and g.reset_seed == w.reset_seed
         assert set(g.extras) == set(w.extras)
         for k in w.extras:
             np.testing.assert_array_equal(g.extras[k], w.extras[k])
@@ -149,6 +150,9 @@ def test_minari_reads_what_we_write_with_reset_padded_infos(
     np.testing.assert_array_equal(ep.infos["subtask"][1:], episodes[1].subtasks)
     assert ep.infos["extras"]["progress"].shape == (7, 2)
     np.testing.assert_array_equal(ep.infos["extras"]["progress"][0], [-1.0, -1.0])
+    # the reset seed is Minari's own episode seed (absent where the episode has none)
+    seeds = [m.get("seed") for m in ds.storage.get_episode_metadata([0, 1, 2])]
+    assert seeds == [1000, 1001, None]
     env = ds.recover_environment()
     assert env.unwrapped.g == 9.81
     env.close()

@@ -143,6 +143,24 @@ def test_oracle_completes_a_subtask_from_reset():
     assert result.completed == (True,) and result.fault is None, result.events
 
 
+def test_a_play_episodes_reset_seed_restarts_it_exactly_on_the_check_env():
+    from skilltree.config.presets import resolve_preset
+    from skilltree.envs.factory import make_env
+
+    episode = run_play_episode("cube", seed=0, chain=("put cube B in container B",)).episode
+    env = make_env(resolve_preset("office"), 1, seed=5, play=True,
+                   max_episode_steps=episode.length + 1)  # the closed-loop check's env
+    obs = env.reset_to_seeds(np.array([episode.reset_seed]))
+    np.testing.assert_array_equal(obs[0], episode.observations[0])
+    for action in episode.actions:
+        obs = env.step(action[None])[0]
+    np.testing.assert_array_equal(obs[0], episode.observations[-1])
+    env.close()
+    fixed = run_play_episode("cube", seed=0, chain=("put cube B in container B",),
+                             start=subtask_start("put cube B in container B"), max_steps=5)
+    assert fixed.episode.reset_seed is None  # a reset option the seed alone does not restore
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SUBTASKS)
 def test_oracle_completes_every_subtask(name):

@@ -237,8 +237,9 @@ def test_non_finite_action_is_rejected():
         env.step(np.full(9, np.nan, dtype=np.float32))
 
 
-def test_state_snapshot_restores_exactly_without_noise():
-    env = FrankaKitchenEnv(tasks=MKBL, robot_noise_ratio=0.0, object_noise_ratio=0.0)
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_state_snapshot_restores_exactly(noise):
+    env = FrankaKitchenEnv(tasks=MKBL, robot_noise_ratio=noise, object_noise_ratio=noise / 20)
     env.reset(seed=0)
     rng = np.random.default_rng(1)
     for a in rng.uniform(-1, 1, (8, 9)):
@@ -402,6 +403,21 @@ def test_play_episodes_record_labels_and_are_deterministic(serial_play):
         phase = ep.extras["phase"]
         assert phase.shape == (t,) and phase.max() < len(PHASES)
         assert PHASES.index("transit") in phase and PHASES.index("approach") in phase
+
+
+def test_a_play_episodes_reset_seed_restarts_it_exactly(serial_play):
+    # The reset seed restores what an observation cannot (object velocities, the noise stream
+    # the servo re-bases on), so the recorded actions replay the recording bit for bit.
+    episode = serial_play[0]
+    env = FrankaKitchenEnv(tasks=())
+    try:
+        obs, _ = env.reset(seed=episode.reset_seed)
+        np.testing.assert_array_equal(obs, episode.observations[0])
+        for t in range(40):
+            obs = env.step(episode.actions[t])[0]
+        np.testing.assert_array_equal(obs, episode.observations[40])
+    finally:
+        env.close()
 
 
 @pytest.mark.slow

@@ -24,7 +24,7 @@ from skilltree.config.presets import PRESETS
 from skilltree.envs.factory import env_builder, make_env
 from skilltree.envs.minikitchen import MKBL, BatchedMiniKitchen, sample_start_observations
 from skilltree.envs.parallel import ParallelEnv, env_slices
-from skilltree.errors import EnvWorkerError
+from skilltree.errors import EnvWorkerError, SkillTreeError
 from skilltree.rl.rollout import HierarchicalCollector, run_episodes
 
 HORIZON = 25
@@ -261,6 +261,8 @@ def test_kitchen_same_transitions_with_two_workers() -> None:
                 state = env.get_state()
                 env.set_state(state)
                 out += [state, env.reset_to_observations(obs)]
+            if t == 20:
+                out.append(env.reset_to_seeds(np.array([7, 9]), mask=np.array([False, True])))
             ended = terminated | truncated
             if ended.any():
                 out.append(env.reset(seed=int(rng.integers(100)), mask=ended))
@@ -269,6 +271,11 @@ def test_kitchen_same_transitions_with_two_workers() -> None:
     serial = script(make_env(preset, 2, 1))
     with make_env(preset, 2, 1, workers=2) as env:
         _assert_same(serial, script(env))
+
+
+def test_seeded_resets_need_a_family_seeded_per_env() -> None:
+    with mini_parallel(2, 0, 2) as env, pytest.raises(SkillTreeError, match="reset_to_seeds"):
+        env.reset_to_seeds(np.array([1, 2]))
 
 
 def test_training_on_workers_equals_serial_and_resumes_after_a_dead_worker(tmp_path) -> None:

@@ -103,7 +103,8 @@ def run_play_episode(
     style = ExpertStyle.sample(rng, noise)
     env = FrankaKitchenEnv(tasks=(), obs_layout=obs_layout, max_episode_steps=max_steps)
     try:
-        obs, _ = env.reset(seed=int(rng.integers(2**31)))
+        reset_seed = int(rng.integers(2**31))
+        obs, _ = env.reset(seed=reset_seed)
         tail = int(rng.integers(0, 8))
         expert = KitchenExpert(env, chain, rng, style)
         observations, actions, labels, phases, done_rows = [obs], [], [], [], []
@@ -140,6 +141,7 @@ def run_play_episode(
         truncations=truncations,
         subtasks=labels_arr,
         extras={"subtask_done": done_arr, "phase": np.asarray(phases, dtype=np.int64)},
+        reset_seed=reset_seed,
     )
     first = np.where(done_arr.any(axis=0), done_arr.argmax(axis=0), length)
     events = tuple(SUBTASKS[i] for i in np.argsort(first, kind="stable") if first[i] < length)

@@ -31,7 +31,7 @@ from skilltree.envs.kitchen.layout import (
     goal_vector,
     subtask_conditions,
 )
-from skilltree.envs.sim_state import snapshot_qpos_qvel
+from skilltree.envs.sim_state import generator_words, restore_generator_words, snapshot_qpos_qvel
 from skilltree.envs.tasks import OrderedTaskTracker
 
 logger = logging.getLogger(__name__)
@@ -137,6 +137,7 @@ class FrankaKitchenEnv(gymnasium.Env):
         if "state" in options:
             self._write_state(options["state"])
             raw = self._sim_observation()
+            self._restore_noise(options["state"])
         elif "observation" in options:
             raw = self._write_observation(options["observation"])
         self._progress.reset()
@@ -177,19 +178,21 @@ class FrankaKitchenEnv(gymnasium.Env):
     # -- state snapshots ---------------------------------------------------------------------
     def get_state(self) -> dict[str, np.ndarray]:
         """Everything the dynamics depend on: qpos (30), qvel (29), the servo base (9), the
-        solver's warm start (29, for bit-exact replays), the step count and the task progress.
-        Observation noise (its RNG) is not part of it."""
+        solver's warm start (29, for bit-exact replays), the observation-noise generator (the
+        servo re-bases on noisy observations), the step count and the task progress."""
         return {
             "qpos": self.data.qpos.copy(),
             "qvel": self.data.qvel.copy(),
             "qacc_warmstart": self.data.qacc_warmstart.copy(),
             "servo_base": self.servo_base,
+            "noise_rng": generator_words(self._sim.robot_env.np_random),
             "elapsed": np.array(self._elapsed, dtype=np.int64),
             **{f"progress_{k}": v for k, v in self._progress.get_state().items()},
         }
 
     def set_state(self, state: dict[str, np.ndarray]) -> np.ndarray:
-        """Restore a `get_state()` snapshot (mid-episode); return the observation of that state."""
+        """Restore a `get_state()` snapshot (mid-episode); return an observation of that state
+        (freshly noised; the draws after it are the snapshot's)."""
         self._write_state(state)
         if "elapsed" in state:
             self._elapsed = int(state["elapsed"])
@@ -197,7 +200,9 @@ class FrankaKitchenEnv(gymnasium.Env):
         if progress:
             self._progress.set_state(progress)
         self._fault = None
-        return self._observe(self._sim_observation()["observation"])
+        obs = self._observe(self._sim_observation()["observation"])
+        self._restore_noise(state)
+        return obs
 
     def reset_to_observation(self, obs: np.ndarray, seed: int | None = None) -> np.ndarray:
         """Reset to the state an observation of this env's layout describes; return its obs.
@@ -220,6 +225,12 @@ class FrankaKitchenEnv(gymnasium.Env):
             self.data.qacc_warmstart[:] = np.asarray(state["qacc_warmstart"], dtype=np.float64)
         base = state.get("servo_base", qpos[:9])
         self._sim.robot_env._last_robot_qpos = np.asarray(base, dtype=np.float64).copy()
+
+    def _restore_noise(self, state: dict[str, np.ndarray]) -> None:
+        """Rewind the noise generator to the snapshot's (after observing the restored state,
+        whose fresh noise must not shift the draws that follow)."""
+        if "noise_rng" in state:
+            restore_generator_words(self._sim.robot_env.np_random, state["noise_rng"])
 
     def _write_observation(self, obs: np.ndarray) -> dict[str, Any]:
         obs = np.asarray(obs, dtype=np.float64).reshape(-1)
