@@ -413,9 +413,13 @@ def test_a_play_episodes_reset_seed_restarts_it_exactly(serial_play):
     try:
         obs, _ = env.reset(seed=episode.reset_seed)
         np.testing.assert_array_equal(obs, episode.observations[0])
-        for t in range(40):
-            obs = env.step(episode.actions[t])[0]
-        np.testing.assert_array_equal(obs, episode.observations[40])
+        done = []
+        for action in episode.actions:
+            obs, _, _, _, info = env.step(action)
+            done.append([info["subtask_done"][name] for name in SUBTASKS])
+        np.testing.assert_array_equal(obs, episode.observations[-1])
+        np.testing.assert_array_equal(np.array(done), episode.extras["subtask_done"])
+        assert episode.extras["subtask_done"][-1].sum() >= 2  # the recorded completions
     finally:
         env.close()
 
