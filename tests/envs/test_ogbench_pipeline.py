@@ -77,6 +77,7 @@ def test_collect_then_pretrain_from_the_cli(env, tmp_path, monkeypatch):
         np.testing.assert_array_equal(getattr(ds.episodes[0], field), getattr(first, field))
     np.testing.assert_array_equal(ds.episodes[0].extras["subtask_done"],
                                   first.extras["subtask_done"])
+    assert ds.episodes[0].reset_seed == first.reset_seed is not None
     for ep in ds.episodes:
         assert ep.extras["subtask_done"][-1].sum() >= 2  # each does >= 2 subtasks
         assert set(np.unique(ep.subtasks).tolist()) - {-1} <= set(range(len(names)))
@@ -87,6 +88,9 @@ def test_collect_then_pretrain_from_the_cli(env, tmp_path, monkeypatch):
     closed = report["closed_loop"]
     assert report["summary"]["steps"] == 20 and closed["episodes"] == 1
     assert closed["demo_completions"] >= 2  # the held-out trajectory was replayed and scored
+    # restarted exactly from its stored reset seed, so its replay redoes what was recorded
+    assert closed["exact_starts"] == 1
+    assert closed["reference_recovers"] == closed["recorded_completions"] >= 2
     assert 0 <= closed["reproduced_completions"] <= closed["demo_completions"]
     model = SkillModel.load(run_dir / "checkpoints" / FINAL_MODEL_NAME)
     cfg = build_config(env, "tiny")

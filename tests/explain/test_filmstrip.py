@@ -87,11 +87,13 @@ def test_a_few_steps_of_scene_render_to_a_strip(tmp_path):
             env.step(rng.uniform(-1, 1, 5).astype(np.float32))
         states.append(env.get_state())
     env.close()
-    images = render_states("calvin", states)
-    assert images.shape == (3, FRAME_PIXELS, FRAME_PIXELS, 3) and images.dtype == np.uint8
-    assert images.std() > 10 and not np.array_equal(images[0], images[2])  # the arm moved
+    # One renderer child for the whole test (each costs seconds): the strip holds the frames.
     out = write_filmstrip("calvin", [0, 5], [(1, "open drawer")], [0, 8, 16], states,
                           tmp_path / "filmstrip.png")
     assert out["every_nth_switch"] == 1 and [f["step"] for f in out["frames"]] == [0, 1, 2]
     assert out["frames"][2]["done"] == ["open drawer"]
-    assert Image.open(tmp_path / "filmstrip.png").size == strip_size(3) == (720, 304)
+    strip = Image.open(tmp_path / "filmstrip.png").convert("RGB")
+    assert strip.size == strip_size(3) == (720, 304)
+    images = np.stack([np.asarray(strip.crop((i * FRAME_PIXELS, 0, (i + 1) * FRAME_PIXELS,
+                                              FRAME_PIXELS))) for i in range(3)])
+    assert images.std() > 10 and not np.array_equal(images[0], images[2])  # the arm moved
