@@ -153,8 +153,9 @@ ALIASES["kitchen"] = "kitchen-mkbl"
 # -- CALVIN-like and Office-like tasks on OGBench manipspace (the `ogbench` extra) -----------------
 def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
     """The paper's K and DC threshold, a depth-6 prior / policy tree, and budgets sized for the
-    2-core machine: MuJoCo steps these scenes at ~100-250 steps/s per core (docs/design.md), so
-    Stage 2 gets 100k env steps and distillation / evaluation fewer roll-outs than MiniKitchen.
+    2-core machine: MuJoCo steps these scenes hundreds of times slower than MiniKitchen
+    (speeds: docs/design.md), so Stage 2 gets 100k env steps and distillation / evaluation
+    fewer roll-outs.
     600 play trajectories (the paper's data: 1,239 CALVIN, 2,331 Office). Stage 1 standardises
     the actions, whose gripper dimension would otherwise carry half their variance."""
     return {
