@@ -174,6 +174,35 @@ def dataset_moments(x: np.ndarray | torch.Tensor, dim: int, eps: float,
     return mean.float(), std.float()
 
 
+def add_action_statistics(module: nn.Module, act_dim: int, action_norm: str) -> None:
+    """Register `act_mean` / `act_std` (act_dim,) on a skill model whose encoder reads
+    standardised actions (`action_norm='std'`); only then, so models saved without them keep
+    loading strictly."""
+    if action_norm == "std":
+        module.register_buffer("act_mean", torch.zeros(act_dim))
+        module.register_buffer("act_std", torch.ones(act_dim))
+
+
+@torch.no_grad()
+def fit_action_statistics(module: nn.Module, actions: np.ndarray | torch.Tensor, act_dim: int,
+                          eps: float) -> None:
+    """Set `module`'s action mean/std from (M, act_dim) dataset actions clipped to [-1, 1], as
+    the model reads them (float64 statistics)."""
+    act = torch.as_tensor(np.asarray(actions), dtype=torch.float64).clamp(-1.0, 1.0)
+    mean, std = dataset_moments(act, act_dim, eps, "actions")
+    module.act_mean.copy_(mean)
+    module.act_std.copy_(std)
+
+
+def encoder_actions(module: nn.Module, act_win: torch.Tensor, action_norm: str) -> torch.Tensor:
+    """The actions a skill encoder reads: clipped to [-1, 1], the range environments execute,
+    and standardised with `module`'s statistics when `action_norm='std'` (float32)."""
+    act_win = torch.as_tensor(act_win, dtype=torch.float32).clamp(-1.0, 1.0)
+    if action_norm == "std":
+        act_win = (act_win - module.act_mean) / module.act_std
+    return act_win
+
+
 def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
                         act_std: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared action error over rows and dimensions; with `act_std` (act_dim,) each
@@ -245,9 +274,7 @@ class SkillModel(nn.Module):
         c = config
         self.register_buffer("obs_mean", torch.zeros(c.obs_dim))
         self.register_buffer("obs_std", torch.ones(c.obs_dim))
-        if c.action_norm == "std":  # only then: models saved without it keep loading strictly
-            self.register_buffer("act_mean", torch.zeros(c.act_dim))
-            self.register_buffer("act_std", torch.ones(c.act_dim))
+        add_action_statistics(self, c.act_dim, c.action_norm)
         step_dim = c.obs_dim + c.act_dim
         if c.encoder == "lstm":
             self.encoder: nn.Module = _LSTMEncoder(step_dim, c.encoder_hidden, c.latent_dim)
@@ -294,10 +321,7 @@ class SkillModel(nn.Module):
         if self.config.action_norm == "std":
             if actions is None:
                 raise ValueError("action_norm='std' needs the dataset's actions")
-            act = torch.as_tensor(np.asarray(actions), dtype=torch.float64).clamp(-1.0, 1.0)
-            mean, std = dataset_moments(act, self.config.act_dim, eps, "actions")
-            self.act_mean.copy_(mean)
-            self.act_std.copy_(std)
+            fit_action_statistics(self, actions, self.config.act_dim, eps)
         return self
 
     def normalize_obs(self, obs: torch.Tensor) -> torch.Tensor:
@@ -318,9 +342,7 @@ class SkillModel(nn.Module):
         Only the first h' states are used (the state after the last action is not an input).
         Actions are clipped to [-1, 1], the range environments execute.
         """
-        act_win = torch.as_tensor(act_win, dtype=self.obs_mean.dtype).clamp(-1.0, 1.0)
-        if self.config.action_norm == "std":
-            act_win = (act_win - self.act_mean) / self.act_std
+        act_win = encoder_actions(self, act_win, self.config.action_norm)
         steps = act_win.shape[1]
         obs = self.normalize_obs(obs_win)[:, :steps]
         if obs.shape[1] != steps:

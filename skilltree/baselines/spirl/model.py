@@ -32,7 +32,10 @@ from skilltree.io import load_tensors, read_json, save_tensors, write_json
 from skilltree.models.skill_model import (
     SkillModel,
     SkillModelConfig,
+    add_action_statistics,
     dataset_moments,
+    encoder_actions,
+    fit_action_statistics,
     reconstruction_loss,
 )
 from skilltree.rl.critic import mlp
@@ -162,9 +165,7 @@ class SpirlSkillModel(nn.Module):
         self.decoder = SkillModel(config.skill_model_config(d)).decoder
         self.prior = GaussianMLP(config.obs_dim, d, config.prior_hidden, config.prior_layers)
         self.normalizer = ObsNormalizer(config.obs_dim)
-        if config.action_norm == "std":  # only then: files written without it load strictly
-            self.register_buffer("act_mean", torch.zeros(config.act_dim))
-            self.register_buffer("act_std", torch.ones(config.act_dim))
+        add_action_statistics(self, config.act_dim, config.action_norm)
 
     @torch.no_grad()
     def fit_normalization(self, observations: np.ndarray, actions: np.ndarray) -> None:
@@ -172,10 +173,7 @@ class SpirlSkillModel(nn.Module):
         [-1, 1], from the training data (the same statistics Stage 1's model takes)."""
         self.normalizer.fit(observations)
         if self.config.action_norm == "std":
-            mean, std = dataset_moments(np.clip(actions, -1.0, 1.0), self.config.act_dim,
-                                        self.normalizer.eps, "actions")
-            self.act_mean.copy_(mean)
-            self.act_std.copy_(std)
+            fit_action_statistics(self, actions, self.config.act_dim, self.normalizer.eps)
 
     def normalize_obs(self, obs: torch.Tensor | np.ndarray) -> torch.Tensor:
         return self.normalizer(obs)
@@ -183,10 +181,8 @@ class SpirlSkillModel(nn.Module):
     def encode(self, obs_win: torch.Tensor, act_win: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """Posterior (mean, log_std), each (B, D), from (B, >= h, obs) states, (B, h, act)."""
-        act_win = torch.as_tensor(act_win, dtype=torch.float32).clamp(-1.0, 1.0)
+        act_win = encoder_actions(self, act_win, self.config.action_norm)
         obs = self.normalize_obs(obs_win)[:, : act_win.shape[1]]
-        if self.config.action_norm == "std":
-            act_win = (act_win - self.act_mean) / self.act_std
         mean, raw = self.encoder(torch.cat([obs, act_win], dim=-1)).chunk(2, dim=-1)
         return mean, squash_log_std(raw)
 
