@@ -114,19 +114,19 @@ def closed_loop_replay(
     """Run `policy` from each demonstration's first state for its length; count the subtasks
     it completes again.
 
-    Each env is reset to the demonstration's first state, all demonstrations batched: exactly,
-    by `reset_to_seeds`, where the demonstration has a `reset_seed`, the env that method, and
-    the seeded reset reproduces the recorded first observation; otherwise from the observation
-    (`reset_to_observations`), which misses what it does not show (object velocities,
-    simulator noise). The demonstration's own completions come from replaying its recorded
-    actions open loop from the same start state; where the data records its completions
-    (`extras["subtask_done"]`) the report says how many of them this reference recovers.
-    Reported: the fraction of
-    (demonstration, subtask) completions that the policy also achieves (within the
-    demonstration's length), overall, per subtask and by the position of the subtask in the
-    demonstration's completion order; the fraction of demonstrations fully reproduced; extra
-    completions. Any policy is scored the same way, so a skill decoder and a reference policy
-    (e.g. one told the expert's labels) are measured by one protocol.
+    Each env is reset to the demonstration's first state, all demonstrations batched. The
+    reset is exact (`reset_to_seeds`) where the demonstration has a `reset_seed`, the env has
+    that method and the seeded reset reproduces the recorded first observation; otherwise it
+    is from the observation (`reset_to_observations`), which misses what the observation does
+    not show (object velocities, simulator noise). The demonstration's own completions come
+    from replaying its recorded actions open loop from the same start state; where the data
+    records its completions (`extras["subtask_done"]`), the report says how many of them this
+    reference recovers. Reported: the fraction of (demonstration, subtask) completions that
+    the policy also achieves (within the demonstration's length), overall, per subtask and by
+    the position of the subtask in the demonstration's completion order; the fraction of
+    demonstrations fully reproduced; extra completions; the number of exact restarts. Any
+    policy is scored the same way, so a skill decoder and a reference policy (e.g. one told
+    the expert's labels) are measured by one protocol.
 
     `env_factory` as in `closed_loop_check`.
     """
