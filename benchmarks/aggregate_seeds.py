@@ -16,10 +16,11 @@ import argparse
 import numpy as np
 import torch
 
-from skilltree.io import load_tensors, read_json
+from skilltree.io import read_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.rl import losses
 from skilltree.runs import RunDir
+from skilltree.tensorfiles import load_tensors
 
 
 def policy_prior_kl(run: RunDir) -> float:

@@ -20,8 +20,9 @@ from pathlib import Path
 
 from skilltree.config import config_from_dict
 from skilltree.distill import HighLevelDataset, effective_dc_threshold, fit_distilled_tree
-from skilltree.io import load_tensors, read_json
+from skilltree.io import read_json
 from skilltree.runs import RunDir
+from skilltree.tensorfiles import load_tensors
 
 CRITERIA = ("gini", "entropy", "best")
 

@@ -34,8 +34,9 @@ import torch
 from torch import nn
 
 from skilltree.errors import ArtifactError
-from skilltree.io import atomic_dir, load_tensors, read_json, save_tensors, write_json
+from skilltree.io import atomic_dir, read_json, write_json
 from skilltree.seeding import numpy_rng_state, restore_numpy_rng, restore_torch_rng, torch_rng_state
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 FORMAT = "skilltree.checkpoint"
 META_FILE = "checkpoint.json"

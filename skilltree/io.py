@@ -1,9 +1,10 @@
-"""Atomic, pickle-free artifact I/O.
+"""Atomic, pickle-free artifact I/O: atomic files and directories, and JSON (torch-free).
 
-Every artifact a user may load or share is JSON or safetensors, written to a temporary name in
-the same directory and renamed into place, so a killed process never leaves a half-written file
-that looks complete. A write that fails (disk full, permission denied) leaves the previous file
-as it was and raises `ArtifactError` naming the file. Loading never executes code from the file.
+Every artifact a user may load or share is JSON or safetensors (`skilltree.tensorfiles`, which
+writes through `atomic_path`), written to a temporary name in the same directory and renamed
+into place, so a killed process never leaves a half-written file that looks complete. A write
+that fails (disk full, permission denied) leaves the previous file as it was and raises
+`ArtifactError` naming the file. Loading never executes code from the file.
 """
 
 from __future__ import annotations
@@ -18,12 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from safetensors import SafetensorError
-from safetensors.numpy import load_file as _np_load_file
-from safetensors.numpy import save_file as _np_save_file
-from safetensors.torch import load_file as _torch_load_file
-from safetensors.torch import save_file as _torch_save_file
 
 from skilltree.errors import ArtifactError
 
@@ -51,7 +46,8 @@ class WriteError(ArtifactError, OSError):
         return str(self.args[0]) if self.args else ""
 
 
-def _write_error(path: Path, exc: BaseException) -> WriteError:
+def write_error(path: Path, exc: BaseException) -> WriteError:
+    """The one-line error of a failed write of `path` (the previous version is kept)."""
     reason = getattr(exc, "strerror", None) or " ".join(str(exc).split())
     return WriteError(f"{path}: cannot write it ({reason}); the previous version, if any, "
                       "is unchanged")
@@ -69,7 +65,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         os.close(fd)
     except OSError as exc:
-        raise _write_error(path, exc) from exc
+        raise write_error(path, exc) from exc
     tmp_path = Path(tmp)
     try:
         try:
@@ -78,7 +74,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
                 os.chmod(tmp_path, 0o666 & ~_umask())
             os.replace(tmp_path, path)
         except OSError as exc:
-            raise _write_error(path, exc) from exc
+            raise write_error(path, exc) from exc
         _fsync_dir(path.parent)
     finally:
         with contextlib.suppress(OSError):
@@ -96,7 +92,7 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     except OSError as exc:
-        raise _write_error(path, exc) from exc
+        raise write_error(path, exc) from exc
     try:
         try:
             yield tmp
@@ -114,7 +110,7 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
             else:
                 os.replace(tmp, path)
         except OSError as exc:
-            raise _write_error(path, exc) from exc
+            raise write_error(path, exc) from exc
         _fsync_dir(path.parent)
     finally:
         if tmp.exists():
@@ -158,38 +154,3 @@ def read_json(path: str | os.PathLike[str]) -> Any:
         raise ArtifactError(f"{path}: file not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ArtifactError(f"{path}: not valid JSON ({exc})") from None
-
-
-def save_tensors(
-    path: str | os.PathLike[str],
-    tensors: Mapping[str, torch.Tensor | np.ndarray],
-    metadata: Mapping[str, str] | None = None,
-) -> None:
-    """Save a flat name -> tensor mapping as safetensors, atomically.
-
-    Torch tensors and NumPy arrays may not be mixed in one call.
-    """
-    tensors = dict(tensors)
-    meta = {str(k): str(v) for k, v in (metadata or {}).items()}
-    with atomic_path(path) as tmp:
-        try:
-            if tensors and all(isinstance(v, np.ndarray) for v in tensors.values()):
-                _np_save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(tmp),
-                              meta)
-            else:
-                clean = {k: torch.as_tensor(v).detach().cpu().contiguous()
-                         for k, v in tensors.items()}
-                _torch_save_file(clean, str(tmp), meta)
-        except SafetensorError as exc:  # its I/O errors (e.g. disk full) are not OSErrors
-            raise _write_error(Path(path), exc) from exc
-
-
-def load_tensors(path: str | os.PathLike[str], as_numpy: bool = False) -> dict[str, Any]:
-    """Load a safetensors file (no code execution), raising `ArtifactError` if unreadable."""
-    path = Path(path)
-    if not path.exists():
-        raise ArtifactError(f"{path}: file not found")
-    try:
-        return _np_load_file(str(path)) if as_numpy else _torch_load_file(str(path))
-    except Exception as exc:  # safetensors raises several types for corrupt headers
-        raise ArtifactError(f"{path}: not a readable safetensors file ({exc})") from None

@@ -11,8 +11,8 @@ import skilltree
 from skilltree.envs.factory import make_env
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.evaluate import evaluate_policy
-from skilltree.io import load_tensors
 from skilltree.pipeline.stages import run_policies
+from skilltree.tensorfiles import load_tensors
 
 DETERMINISTIC = {"greedy": "SkillTree (greedy)", "hard": "SkillTree (hard)",
                  "d": "SkillTree D", "d-best": "SkillTree D (ours: best criterion)",

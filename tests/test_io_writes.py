@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skilltree import io
+from skilltree import io, tensorfiles
 from skilltree.errors import ArtifactError
-from skilltree.io import WriteError, atomic_dir, save_tensors, write_json, write_text
+from skilltree.io import WriteError, atomic_dir, write_json, write_text
+from skilltree.tensorfiles import save_tensors
 
 
 def _disk_full(*args, **kwargs):
@@ -45,7 +46,7 @@ def test_a_failed_safetensors_write_leaves_the_old_file(tmp_path, monkeypatch):
     path = tmp_path / "model.safetensors"
     save_tensors(path, {"w": np.ones(3, np.float32)})
     before = path.read_bytes()
-    monkeypatch.setattr(io, "_np_save_file", _disk_full)
+    monkeypatch.setattr(tensorfiles, "_np_save_file", _disk_full)
     with pytest.raises(WriteError, match="model.safetensors: cannot write it"):
         save_tensors(path, {"w": np.zeros(3, np.float32)})
     assert path.read_bytes() == before and _no_temporaries(tmp_path)

@@ -10,8 +10,9 @@ import torch
 
 from skilltree.errors import ArtifactError
 from skilltree.fingerprint import fingerprint
-from skilltree.io import atomic_dir, atomic_path, load_tensors, read_json, save_tensors, write_json
+from skilltree.io import atomic_dir, atomic_path, read_json, write_json
 from skilltree.runs import MetricsLogger, RunDir, find_finished, metric_series, read_metrics
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path):

@@ -44,12 +44,7 @@ from skilltree.config.baselines import TITLES
 from skilltree.config.train import method_train_config
 from skilltree.distill import DistilledTree
 from skilltree.distill.variants import fit_paper_trees
-from skilltree.io import (
-    load_tensors,
-    read_json,
-    save_tensors,
-    write_json,
-)
+from skilltree.io import read_json, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.pipeline import run_pretrain
 from skilltree.pipeline.rollouts import rollout_high_level
@@ -60,6 +55,7 @@ from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import SkillSAC, SkillSACLearner
 from skilltree.runs import MetricsLogger, RunDir
 from skilltree.seeding import seed_everything
+from skilltree.tensorfiles import load_tensors, save_tensors
 from skilltree.threads import torch_threads
 
 

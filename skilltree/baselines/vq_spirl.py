@@ -31,11 +31,12 @@ from skilltree.config.baselines import VQSpirlConfig
 from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.errors import ArtifactError, DatasetError
-from skilltree.io import load_tensors, read_json, save_tensors, write_json
+from skilltree.io import read_json, write_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.pretrain import PretrainConfig, window_labels
 from skilltree.rl.critic import mlp
 from skilltree.runs import MetricsLogger, RunDir
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 _PRIOR_FORMAT = "skilltree.mlp_skill_prior"
 

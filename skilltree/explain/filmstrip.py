@@ -32,7 +32,8 @@ from PIL import Image, ImageDraw, ImageFont
 from skilltree.config.presets import resolve_preset
 from skilltree.envs.factory import RENDERED_FAMILIES, make_render_env
 from skilltree.errors import SkillTreeError
-from skilltree.io import atomic_path, load_tensors, read_json, save_tensors, write_json
+from skilltree.io import atomic_path, read_json, write_json
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 MAX_FRAMES = 12
 """At most this many frames: with more skill switches, every n-th switch gets one."""

@@ -32,9 +32,10 @@ from torch import nn
 
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
-from skilltree.io import load_tensors, read_json, save_tensors, write_json
+from skilltree.io import read_json, write_json
 from skilltree.models import vq
 from skilltree.models.soft_tree import SoftDecisionTree
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 _FORMAT = "skilltree.skill_model"
 _VERSION = 1

@@ -45,7 +45,7 @@ from skilltree.explain.skills import (
     plot_skill_timeline,
 )
 from skilltree.explain.tree_plot import plot_distilled_tree, tree_rules_text
-from skilltree.io import read_json, save_tensors, write_json, write_text
+from skilltree.io import read_json, write_json, write_text
 from skilltree.models.skill_model import SkillModel
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.pipeline.artifacts import (
@@ -69,6 +69,7 @@ from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import train
 from skilltree.runs import RunDir
 from skilltree.subtasks import FAMILY_SUBTASKS
+from skilltree.tensorfiles import save_tensors
 
 console = Console()
 

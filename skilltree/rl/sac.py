@@ -45,7 +45,7 @@ from torch import nn
 from skilltree.checkpoint import Checkpoint
 from skilltree.config.train import TrainConfig
 from skilltree.errors import SkillTreeError
-from skilltree.io import load_tensors, read_json, save_tensors, write_json
+from skilltree.io import read_json, write_json
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.rl import losses
 from skilltree.rl.critic import TwinCritic, polyak_update
@@ -54,6 +54,7 @@ from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.runs import RunDir
 from skilltree.seeding import seed_everything
+from skilltree.tensorfiles import load_tensors, save_tensors
 from skilltree.threads import torch_threads
 
 

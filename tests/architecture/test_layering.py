@@ -20,7 +20,8 @@ LAYERS: list[list[str]] = [
      "skilltree.explain", "skilltree.report", "skilltree.collect"],
     ["skilltree.models", "skilltree.data", "skilltree.envs"],
     ["skilltree.config"],
-    ["skilltree.io", "skilltree.checkpoint", "skilltree.errors", "skilltree.seeding",
+    ["skilltree.io", "skilltree.tensorfiles", "skilltree.checkpoint", "skilltree.errors",
+     "skilltree.seeding",
      "skilltree.runs", "skilltree.fingerprint", "skilltree.progress", "skilltree.threads",
      "skilltree.subtasks", "skilltree.protocol"],
 ]

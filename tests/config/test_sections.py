@@ -35,8 +35,9 @@ def test_every_config_field_has_a_docstring(name: str) -> None:
         assert documented == {f.name for f in dataclasses.fields(cls)}, cls.__name__
 
 
-def test_configuration_imports_without_torch_or_simulators() -> None:
-    code = ("import sys, skilltree.config, skilltree.config.presets; "
+def test_configuration_and_run_bookkeeping_import_without_torch_or_simulators() -> None:
+    code = ("import sys, skilltree.config, skilltree.config.presets, skilltree.io, "
+            "skilltree.runs; "
             "print(sorted(m for m in ('torch', 'sklearn', 'mujoco', 'ogbench') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -15,9 +15,10 @@ from skilltree.baselines.spirl.model import GaussianMLP, ObsNormalizer
 from skilltree.baselines.spirl.sac import SquashedGaussianSAC
 from skilltree.checkpoint import Checkpoint
 from skilltree.errors import ArtifactError
-from skilltree.io import load_tensors, read_json, save_tensors, write_json
+from skilltree.io import read_json, write_json
 from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import Selector
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 
 class ContinuousSelector:

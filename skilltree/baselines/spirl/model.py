@@ -28,7 +28,7 @@ from skilltree.baselines.spirl.gaussian import (
 from skilltree.config.baselines import SpirlConfig
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
-from skilltree.io import load_tensors, read_json, save_tensors, write_json
+from skilltree.io import read_json, write_json
 from skilltree.models.skill_model import (
     SkillModel,
     SkillModelConfig,
@@ -39,6 +39,7 @@ from skilltree.models.skill_model import (
     reconstruction_loss,
 )
 from skilltree.rl.critic import mlp
+from skilltree.tensorfiles import load_tensors, save_tensors
 
 
 class GaussianMLP(nn.Module):
