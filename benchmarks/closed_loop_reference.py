@@ -6,10 +6,11 @@ actions redo when each is restarted from its first observation, and from its res
 
 Fresh play demonstrations (the family's generator, `--seed`; pick one no dataset used) are
 written and read back as a Minari dataset, so the reset seeds travel as a user's data would.
-Each is then scored by `skilltree.pretrain.closed_loop_replay`, replaying its recorded actions,
-twice: restarted from its first observation (what an observation-only dataset allows), and from
-its reset seed (`Episode.reset_seed`). With `--run`, that run's Stage-1 skill model is also
-scored by `closed_loop_check` under both restarts. Writes DIR/closed_loop_reference.json.
+Each is replayed by the closed-loop protocol twice: restarted from its first observation (what
+an observation-only dataset allows), and from its reset seed (`Episode.reset_seed`). Every
+closed-loop report counts what its reference (the recorded actions) redoes; without `--run`
+the policy scored is those actions too (`closed_loop_replay`), with `--run` it is that run's
+Stage-1 skill model (`closed_loop_check`). Writes DIR/closed_loop_reference.json.
 """
 
 from __future__ import annotations
@@ -39,8 +40,10 @@ from skilltree.pretrain import closed_loop_check, closed_loop_replay  # noqa: E4
 from skilltree.runs import RunDir  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 
-KEYS = ("exact_starts", "recorded_completions", "reference_recovers", "demo_completions",
-        "reproduced_completions", "reproduction_rate")
+REFERENCE_KEYS = ("exact_starts", "recorded_completions", "reference_recovers",
+                  "demo_completions")
+"""What a closed-loop report says about its reference, the demonstrations' own replay."""
+KEYS = (*REFERENCE_KEYS, "reproduced_completions", "reproduction_rate")
 
 
 def own_actions(demos: Sequence[Episode]):
@@ -80,20 +83,22 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
               "reset_seed": list(demos)}
     result: dict[str, Any] = {"env": args.env, "demos": args.demos, "seed": args.seed,
                               "generate_s": round(generate_s, 1), "reference": {}, "skills": {}}
-    for start, eps in starts.items():
-        report = closed_loop_replay(eps, own_actions(eps), env_factory=factory,
-                                    subtask_names=names)
-        result["reference"][start] = {k: report.get(k) for k in KEYS}
-        print(f"reference, restarted from the {start}:", json.dumps(result["reference"][start]),
-              flush=True)
-    if args.run is not None:
-        model = skill_model(RunDir(args.run))
+    model = None if args.run is None else skill_model(RunDir(args.run))
+    if model is not None:
         result["run"] = str(args.run)
-        for start, eps in starts.items():
+    for start, eps in starts.items():
+        # Every report holds its reference's counts; with a skill model, that report serves.
+        if model is None:
+            report = closed_loop_replay(eps, own_actions(eps), env_factory=factory,
+                                        subtask_names=names)
+        else:
             report = closed_loop_check(model, eps, env_factory=factory, subtask_names=names)
             result["skills"][start] = report
             print(f"skills, restarted from the {start}:",
                   json.dumps({k: report.get(k) for k in KEYS}), flush=True)
+        result["reference"][start] = {k: report.get(k) for k in REFERENCE_KEYS}
+        print(f"reference, restarted from the {start}:", json.dumps(result["reference"][start]),
+              flush=True)
     result["wall_s"] = round(time.perf_counter() - started, 1)
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / "closed_loop_reference.json", result)

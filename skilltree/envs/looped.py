@@ -53,10 +53,7 @@ class LoopedBatchEnv:
         """Reset all envs (or those where `mask` is True); per-env seeds come from `seed`."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        seeds = self._rng.integers(0, 2**31, self.num_envs)
-        for i in self._rows(mask):
-            self._obs[i] = self.envs[i].reset(seed=int(seeds[i]))[0]
-        return self._obs.copy()
+        return self.reset_to_seeds(self._rng.integers(0, 2**31, self.num_envs), mask)
 
     def reset_to_observations(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Start each env (or those where `mask` is True) from the state its row of `obs`

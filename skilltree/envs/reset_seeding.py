@@ -78,8 +78,9 @@ class PerEnvSeeding:
     """The MuJoCo families' scheme (`BatchedKitchenEnv`, `BatchedTaskEnv`): every `reset` and
     `reset_to_observations` draws one seed per env, ``rng.integers(0, 2**31, N)``, masked or
     not, and env i's Gymnasium env (the batched env's ``envs[i]``) is reset with seed i; the
-    constructor draws nothing and observations start at zero. A worker drives its batched env's
-    ``envs`` row by row, as that env's own methods do."""
+    constructor draws nothing and observations start at zero. A worker resets its rows through
+    its batched env's `reset_to_seeds`, or drives its ``envs`` row by row as that env's own
+    methods do."""
 
     def plan_initial(self, rng: np.random.Generator, num_envs: int) -> Plan | None:
         return None
@@ -97,8 +98,7 @@ class PerEnvSeeding:
         return {"seeds": np.asarray(seeds, dtype=np.int64)}
 
     def apply_reset(self, env: Any, plan: Plan, mask: np.ndarray, obs: np.ndarray) -> None:
-        for j in np.flatnonzero(mask):
-            obs[j] = env.envs[j].reset(seed=int(plan["seeds"][j]))[0]
+        obs[mask] = env.reset_to_seeds(plan["seeds"], mask)[mask]
 
     def apply_reset_to_observations(self, env: Any, plan: Plan, mask: np.ndarray,
                                     obs: np.ndarray) -> None:

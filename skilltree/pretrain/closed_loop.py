@@ -147,14 +147,16 @@ def closed_loop_replay(
 
     def start(env: Any, rows: slice) -> np.ndarray:
         """Reset the batch to the demonstrations' first states; mark the exact ones."""
-        obs = env.reset_to_observations(first_obs[rows])
         seeded = seeds[rows] >= 0
-        if seeded.any() and _has_seeded_reset(env):
-            obs = env.reset_to_seeds(np.where(seeded, seeds[rows], 0), mask=seeded)
-            same = np.all(np.abs(obs - first_obs[rows]) <= 1e-6, axis=1)
-            exact[rows] = seeded & same
-            if (seeded & ~same).any():  # another env than the recording one: no exact start
-                obs = env.reset_to_observations(first_obs[rows], mask=seeded & ~same)
+        if not (seeded.any() and _has_seeded_reset(env)):
+            return env.reset_to_observations(first_obs[rows])
+        # The masked call draws what an unmasked one draws, so unseeded rows get the same noise.
+        env.reset_to_observations(first_obs[rows], mask=~seeded)
+        obs = env.reset_to_seeds(np.where(seeded, seeds[rows], 0), mask=seeded)
+        same = np.all(np.abs(obs - first_obs[rows]) <= 1e-6, axis=1)
+        exact[rows] = seeded & same
+        if (seeded & ~same).any():  # another env than the recording one: no exact start
+            obs = env.reset_to_observations(first_obs[rows], mask=seeded & ~same)
         return obs
 
     def run(act: Policy) -> np.ndarray:
