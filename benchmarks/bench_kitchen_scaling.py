@@ -102,8 +102,9 @@ def rl_rate(cfg: Any, num_envs: int, env_steps: int, threads: int, workers: int 
                                                probe.feature_names)
     getattr(probe, "close", lambda: None)()
     model = SkillModel(model_cfg).eval()
-    model.set_normalization(np.zeros((2, model_cfg.obs_dim), np.float32)
-                            + np.array([[0.0], [1.0]]))
+    unit = np.array([[0.0], [1.0]], np.float32)  # mean 0.5, std 0.5: any fixed statistics
+    model.set_normalization(np.zeros((2, model_cfg.obs_dim), np.float32) + unit,
+                            np.zeros((2, model_cfg.act_dim), np.float32) + unit)
     tcfg = replace(cfg.train, total_env_steps=env_steps, num_envs=num_envs,
                    warmup_transitions=64, eval_every=10**12, checkpoint_every=10**12,
                    log_every=10**12, eval_episodes=num_envs, num_threads=threads)
