@@ -27,6 +27,7 @@ from skilltree.baselines.runner import run_baseline  # noqa: E402
 from skilltree.config import Config, build_config, load_override_file  # noqa: E402
 from skilltree.config.presets import PRESETS, resolve_preset  # noqa: E402
 from skilltree.config.run import suggest, validate_config  # noqa: E402
+from skilltree.envs.factory import check_feature_options  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 from skilltree.pipeline import run_all, run_stage  # noqa: E402
 from skilltree.report.command import ReportConfig, run_report  # noqa: E402
@@ -182,7 +183,9 @@ def parse_config(command: str, args: Sequence[str]) -> Config:
         if exc.code in (0, None):
             raise
         raise SkillTreeError(_one_line_tyro_error(errors.getvalue())) from None
-    return validate_config(cfg)  # an unknown --env or --tasks fails here too, before any work
+    validate_config(cfg)  # an unknown --env or --tasks fails here too, before any work
+    check_feature_options(cfg)
+    return cfg
 
 
 def _run_baseline(cfg: Config) -> None:

@@ -137,6 +137,8 @@ def test_a_baseline_refuses_the_same_dataset(tmp_path, monkeypatch, capsys, wide
                                         "(did you mean 'light switch'?)"),
     (["--pretrain.horizon", "5"],
      "train.skill_horizon (10) must equal pretrain.horizon (5), the skill model's horizon"),
+    (["--pretrain.decoder-features", "gripper_*", "kettel_*"],
+     "pretrain.decoder_features: 'kettel_*' matches none of the 13 observation features"),
 ])
 def test_bad_flags_are_refused_in_one_line(tmp_path, capsys, args, expected):
     line = _fails_in_one_line(["pretrain", "--runs-root", str(tmp_path / "runs"), *args], capsys)

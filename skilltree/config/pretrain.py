@@ -68,6 +68,11 @@ class PretrainConfig:
     action_norm: Literal["none", "std"] = field(default="none", metadata=OMIT_AT_DEFAULT)
     """'std': standardise actions per dimension for the encoder and the reconstruction loss
     (see `SkillModelConfig.action_norm`); 'none': raw actions, as in the paper."""
+    decoder_features: tuple[str, ...] | None = field(default=None, metadata=OMIT_AT_DEFAULT)
+    """Observation features the skill decoder reads, as names or shell patterns over the env's
+    feature names (e.g. `robot_*`); None = the whole state. Without the object states the
+    decoder cannot tell from the state alone which object the arm is heading for, so the code
+    has to carry it. The encoder and the prior always read the whole state."""
     dead_after: int = 100
     """A code not selected by any batch for this many consecutive steps is revived."""
     revive_noise: float = 0.05

@@ -20,6 +20,7 @@ from typing import Any
 import gymnasium as gym
 from minari.serialization import deserialize_space
 
+from skilltree.config import Config
 from skilltree.config.presets import EnvPreset
 from skilltree.data.minari_read import OfflineDataset, load_dataset
 from skilltree.data.validate import check_fits_env, dataset_error
@@ -31,6 +32,7 @@ from skilltree.envs.minikitchen import (
 from skilltree.envs.parallel import EnvMaker, ParallelEnv
 from skilltree.envs.reset_seeding import PerEnvSeeding, ResetSeeding, StartObservationSeeding
 from skilltree.errors import SkillTreeError
+from skilltree.models.features import match_features
 
 
 def _kitchen_module(preset: EnvPreset) -> Any:
@@ -122,23 +124,41 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
     )
 
 
+def _play_env(preset: EnvPreset) -> Any:
+    """One play env of the preset's family, in the layout the stages use."""
+    if preset.family == "minikitchen":
+        return MiniKitchenEnv()
+    if preset.family == "kitchen":
+        return _kitchen_module(preset).FrankaKitchenEnv((), obs_layout="named")
+    if preset.family == "calvin":
+        return _ogbench_module(preset, "scene").SceneTaskEnv()
+    if preset.family == "office":
+        return _ogbench_module(preset, "cube").CubeTaskEnv()
+    raise SkillTreeError(f"no environment for family '{preset.family}'")
+
+
 def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
     """(observation space, action space) of one env of the preset's family, in the layout the
     stages use (the play env: the task does not change the spaces)."""
-    if preset.family == "minikitchen":
-        env = MiniKitchenEnv()
-    elif preset.family == "kitchen":
-        env = _kitchen_module(preset).FrankaKitchenEnv((), obs_layout="named")
-    elif preset.family == "calvin":
-        env = _ogbench_module(preset, "scene").SceneTaskEnv()
-    elif preset.family == "office":
-        env = _ogbench_module(preset, "cube").CubeTaskEnv()
-    else:
-        raise SkillTreeError(f"no environment for family '{preset.family}'")
+    env = _play_env(preset)
     try:
         return env.observation_space, env.action_space
     finally:
         env.close()
+
+
+def check_feature_options(cfg: Config) -> None:
+    """Refuse, before any work, a feature pattern (`pretrain.decoder_features`) that matches
+    none of the env's observation features; every dataset a stage reads has that layout."""
+    patterns = cfg.pretrain.decoder_features
+    if patterns is None:
+        return
+    env = _play_env(cfg.preset)
+    try:
+        names = tuple(env.feature_names)
+    finally:
+        env.close()
+    match_features(patterns, names, "pretrain.decoder_features")
 
 
 RENDERED_FAMILIES = ("kitchen", "calvin", "office")

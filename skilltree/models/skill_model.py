@@ -34,6 +34,7 @@ from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
 from skilltree.models import vq
+from skilltree.models.features import feature_indices, match_features
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.tensorfiles import load_tensors, save_tensors
 
@@ -88,6 +89,9 @@ class SkillModelConfig:
     raw actions (the paper). The decoder's output is a raw action either way."""
     feature_names: tuple[str, ...] | None = None
     """Names of the observation features (used by the prior's explanations)."""
+    decoder_features: tuple[str, ...] | None = None
+    """Names of the observation features the decoder reads, in observation order; None = all.
+    The encoder and the prior always read the whole state."""
 
     @classmethod
     def from_pretrain(cls, config: PretrainConfig, obs_dim: int, act_dim: int,
@@ -109,6 +113,8 @@ class SkillModelConfig:
             beta=config.beta,
             action_norm=config.action_norm,
             feature_names=None if feature_names is None else tuple(feature_names),
+            decoder_features=None if config.decoder_features is None else match_features(
+                config.decoder_features, feature_names, "pretrain.decoder_features"),
         )
 
     @classmethod
@@ -132,7 +138,26 @@ class SkillModelConfig:
             raise ValueError(
                 f"feature_names has {len(self.feature_names)} names, obs_dim is {self.obs_dim}"
             )
+        if self.decoder_features is not None:
+            if self.feature_names is None or not self.decoder_features:
+                raise ValueError("decoder_features needs feature_names and at least one name")
+            feature_indices(self.decoder_features, self.feature_names)
         return self
+
+    def decoder_obs_indices(self) -> list[int] | None:
+        """Positions of the decoder's features in the observation; None = all of them."""
+        if self.decoder_features is None:
+            return None
+        return feature_indices(self.decoder_features, self.feature_names or ())
+
+
+def config_dict(config: Any) -> dict[str, Any]:
+    """A model config as written to its JSON file: `decoder_features` only when set, so a model
+    of the default architecture is written exactly as before the option existed."""
+    out = asdict(config)
+    if out.get("decoder_features") is None:
+        out.pop("decoder_features", None)
+    return out
 
 
 SKILL_MODEL_PRESETS: dict[str, dict[str, Any]] = {
@@ -290,8 +315,9 @@ class SkillModel(nn.Module):
                 -1.0 / c.num_skills, 1.0 / c.num_skills
             )
         )
+        self._decoder_obs = c.decoder_obs_indices()
         layers: list[nn.Module] = []
-        width = c.obs_dim + c.latent_dim
+        width = (c.obs_dim if self._decoder_obs is None else len(self._decoder_obs)) + c.latent_dim
         for _ in range(c.decoder_layers):
             layers += [
                 nn.Linear(width, c.decoder_hidden),
@@ -361,10 +387,12 @@ class SkillModel(nn.Module):
         return vq.nearest_code(self.encode(obs_win, act_win), self.codebook)
 
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """pi_l(s, z): (N, act_dim) actions in [-1, 1] from (N, obs_dim) raw states, (N, D) z."""
-        x = torch.cat(
-            [self.normalize_obs(obs_raw), torch.as_tensor(z, dtype=self.obs_mean.dtype)], -1
-        )
+        """pi_l(s, z): (N, act_dim) actions in [-1, 1] from (N, obs_dim) raw states, (N, D) z
+        (the decoder reads the state's `decoder_features` only)."""
+        obs = self.normalize_obs(obs_raw)
+        if self._decoder_obs is not None:
+            obs = obs[..., self._decoder_obs]
+        x = torch.cat([obs, torch.as_tensor(z, dtype=self.obs_mean.dtype)], -1)
         return torch.tanh(self.decoder(x))
 
     def prior_log_probs(self, obs_raw: torch.Tensor) -> torch.Tensor:
@@ -419,7 +447,7 @@ class SkillModel(nn.Module):
         save_tensors(prefix + ".safetensors", self.state_dict(), metadata={"format": _FORMAT})
         write_json(
             prefix + ".json",
-            {"format": _FORMAT, "version": _VERSION, "config": asdict(self.config)},
+            {"format": _FORMAT, "version": _VERSION, "config": config_dict(self.config)},
         )
 
     @classmethod
@@ -434,8 +462,9 @@ class SkillModel(nn.Module):
             )
         known = {f.name for f in fields(SkillModelConfig)}
         raw = {k: v for k, v in meta["config"].items() if k in known}
-        if raw.get("feature_names") is not None:
-            raw["feature_names"] = tuple(raw["feature_names"])
+        for key in ("feature_names", "decoder_features"):
+            if raw.get(key) is not None:
+                raw[key] = tuple(raw[key])
         raw.setdefault("obs_clip", None)  # written before the clip existed: trained without it
         model = cls(SkillModelConfig(**raw))
         state = load_tensors(prefix + ".safetensors")

@@ -10,6 +10,7 @@ from typing import Any, Literal
 
 from skilltree.config import Config, build_config, deep_merge, load_override_file
 from skilltree.config.run import validate_config
+from skilltree.envs.factory import check_feature_options
 from skilltree.errors import SkillTreeError
 from skilltree.fingerprint import fingerprint, fingerprint_fields
 from skilltree.runs import RunDir
@@ -132,6 +133,7 @@ def plan_cells(sweep: SweepConfig, methods: Mapping[str, MethodSpec] | None = No
         # Cells of every env look for a finished Stage 1 anywhere in the sweep to reuse.
         base = replace(base, skill_cache=sweep.reuse_root or sweep.root)
         env_name = base.preset.name
+        check_feature_options(base)
         base = with_threads(base, sweep.threads_per_cell)
         for method in sweep.methods:
             spec = methods[method]

@@ -11,7 +11,7 @@ in SkillTree, the prior's loss never reaches the encoder.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Literal
 
@@ -29,10 +29,12 @@ from skilltree.config.baselines import SpirlConfig
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
+from skilltree.models.features import match_features
 from skilltree.models.skill_model import (
     SkillModel,
     SkillModelConfig,
     add_action_statistics,
+    config_dict,
     dataset_moments,
     encoder_actions,
     fit_action_statistics,
@@ -123,6 +125,8 @@ class SpirlModelConfig:
     """Actions standardised for the encoder and the reconstruction loss, as in Stage 1."""
     feature_names: tuple[str, ...] | None = None
     """Observation feature names (kept for reports)."""
+    decoder_features: tuple[str, ...] | None = None
+    """Names of the observation features the decoder reads (None = all), as in Stage 1."""
 
     @classmethod
     def from_configs(cls, pretrain: PretrainConfig, spirl: SpirlConfig, obs_dim: int,
@@ -133,7 +137,10 @@ class SpirlModelConfig:
                    decoder_layers=pretrain.decoder_layers, decoder_norm=pretrain.decoder_norm,
                    prior_hidden=spirl.prior_hidden, prior_layers=spirl.prior_layers,
                    kl_weight=spirl.kl_weight, action_norm=pretrain.action_norm,
-                   feature_names=None if feature_names is None else tuple(feature_names))
+                   feature_names=None if feature_names is None else tuple(feature_names),
+                   decoder_features=None if pretrain.decoder_features is None else
+                   match_features(pretrain.decoder_features, feature_names,
+                                  "pretrain.decoder_features"))
 
     def skill_model_config(self, latent_dim: int) -> SkillModelConfig:
         """The Stage-1 config whose encoder/decoder modules this model reuses."""
@@ -142,6 +149,7 @@ class SpirlModelConfig:
             horizon=self.horizon, encoder=self.encoder, encoder_hidden=self.encoder_hidden,
             decoder_hidden=self.decoder_hidden, decoder_layers=self.decoder_layers,
             decoder_norm=self.decoder_norm, prior_depth=1, feature_names=self.feature_names,
+            decoder_features=self.decoder_features,
         )
 
 
@@ -164,6 +172,7 @@ class SpirlSkillModel(nn.Module):
         # and log-std, the decoder is exactly Stage 1's pi_l(a | s, z).
         self.encoder = SkillModel(config.skill_model_config(2 * d)).encoder
         self.decoder = SkillModel(config.skill_model_config(d)).decoder
+        self._decoder_obs = config.skill_model_config(d).decoder_obs_indices()
         self.prior = GaussianMLP(config.obs_dim, d, config.prior_hidden, config.prior_layers)
         self.normalizer = ObsNormalizer(config.obs_dim)
         add_action_statistics(self, config.act_dim, config.action_norm)
@@ -189,7 +198,10 @@ class SpirlSkillModel(nn.Module):
 
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """pi_l(s, z): (N, act_dim) actions in [-1, 1] (same form as `SkillModel.decode`)."""
-        x = torch.cat([self.normalize_obs(obs_raw), torch.as_tensor(z, dtype=torch.float32)], -1)
+        obs = self.normalize_obs(obs_raw)
+        if self._decoder_obs is not None:
+            obs = obs[..., self._decoder_obs]
+        x = torch.cat([obs, torch.as_tensor(z, dtype=torch.float32)], -1)
         return torch.tanh(self.decoder(x))
 
     def compute_losses(self, obs_win: torch.Tensor, act_win: torch.Tensor,
@@ -216,7 +228,7 @@ class SpirlSkillModel(nn.Module):
 
     def save(self, prefix: str | Path) -> None:
         save_tensors(f"{prefix}.safetensors", self.state_dict(), metadata={"format": _MODEL_FORMAT})
-        write_json(f"{prefix}.json", {"format": _MODEL_FORMAT, "config": asdict(self.config)})
+        write_json(f"{prefix}.json", {"format": _MODEL_FORMAT, "config": config_dict(self.config)})
 
     @classmethod
     def load(cls, prefix: str | Path) -> SpirlSkillModel:
@@ -226,8 +238,9 @@ class SpirlSkillModel(nn.Module):
                                 f"(format {meta.get('format')!r})")
         raw = {k: v for k, v in meta["config"].items()
                if k in {f.name for f in fields(SpirlModelConfig)}}
-        if raw.get("feature_names") is not None:
-            raw["feature_names"] = tuple(raw["feature_names"])
+        for key in ("feature_names", "decoder_features"):
+            if raw.get(key) is not None:
+                raw[key] = tuple(raw[key])
         model = cls(SpirlModelConfig(**raw))
         try:
             model.load_state_dict(load_tensors(f"{prefix}.safetensors"), strict=True)
