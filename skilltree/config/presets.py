@@ -119,13 +119,16 @@ _KITCHEN_COMMON: dict[str, Any] = {
     # authors' five, so updates stay a small share of the loop next to the simulation
     # (docs/design.md, "Franka Kitchen: horizon, experts and data", throughput).
     "train": {"delta": 1.5, "total_env_steps": 600_000, "critic_layers": 2,
-              "eval_every": 100_000, "checkpoint_every": 50_000},
+              "eval_every": 100_000, "checkpoint_every": 50_000, "env_workers": 2},
     # Kitchen simulates slowly, so the paper's 1,000 distillation roll-outs and 100 evaluation
     # episodes per row become 300 roll-outs and 50 episodes per row, to keep a whole run inside
     # 150 minutes on 2 cores; DAgger gets 2 rounds of 50 CART roll-outs instead of
     # MiniKitchen's 4 of 200 (docs/design.md, "Franka Kitchen: horizon, experts and data").
     "distill": {"dc_threshold": 2, "episodes": 300, "dagger_rounds": 2, "dagger_episodes": 50},
-    "evaluate": {"episodes": 50},
+    # Two env worker processes for training and for every roll-out: a Kitchen step costs
+    # milliseconds of Python and MuJoCo, so both cores simulate (docs/design.md, "Parallel
+    # simulation"). Results do not depend on the worker count.
+    "evaluate": {"episodes": 50, "env_workers": 2},
     "baselines": for_every_baseline_sac(critic_layers=2),
 }
 
