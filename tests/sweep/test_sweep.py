@@ -122,6 +122,9 @@ def test_plan_cells_layout_overrides_and_errors(tmp_path):
         plan_cells(sweep_config(tmp_path, overrides=("seed=3",)), fake_methods())
     with pytest.raises(SkillTreeError, match="unknown field 'deltaa'"):
         plan_cells(sweep_config(tmp_path, overrides=("train.deltaa=1",)), fake_methods())
+    with pytest.raises(SkillTreeError, match="pretrain.decoder_features: 'kettel_x' matches none"):
+        plan_cells(sweep_config(tmp_path, overrides=('pretrain.decoder_features=["kettel_x"]',)),
+                   fake_methods())
     # every cell's configuration is checked before any cell runs: the test states are reserved
     with pytest.raises(SkillTreeError, match=r"minikitchen-mkbl/fake-a/seed3: invalid .*"
                                              r"evaluate.split=test is reserved"):
