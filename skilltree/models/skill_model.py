@@ -151,6 +151,15 @@ class SkillModelConfig:
         return feature_indices(self.decoder_features, self.feature_names or ())
 
 
+def decoder_input(obs_n: torch.Tensor, z: torch.Tensor, indices: list[int] | None
+                  ) -> torch.Tensor:
+    """The closed-loop decoder's input: the normalised state's decoder features (all of them
+    where `indices` is None, see `SkillModelConfig.decoder_obs_indices`) and the code z."""
+    if indices is not None:
+        obs_n = obs_n[..., indices]
+    return torch.cat([obs_n, torch.as_tensor(z, dtype=obs_n.dtype)], -1)
+
+
 def config_dict(config: Any) -> dict[str, Any]:
     """A model config as written to its JSON file: `decoder_features` only when set, so a model
     of the default architecture is written exactly as before the option existed."""
@@ -389,11 +398,8 @@ class SkillModel(nn.Module):
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """pi_l(s, z): (N, act_dim) actions in [-1, 1] from (N, obs_dim) raw states, (N, D) z
         (the decoder reads the state's `decoder_features` only)."""
-        obs = self.normalize_obs(obs_raw)
-        if self._decoder_obs is not None:
-            obs = obs[..., self._decoder_obs]
-        x = torch.cat([obs, torch.as_tensor(z, dtype=self.obs_mean.dtype)], -1)
-        return torch.tanh(self.decoder(x))
+        return torch.tanh(self.decoder(decoder_input(self.normalize_obs(obs_raw), z,
+                                                     self._decoder_obs)))
 
     def prior_log_probs(self, obs_raw: torch.Tensor) -> torch.Tensor:
         """log p(k | s), (N, K), from raw states (normalised here, as the prior expects)."""

@@ -36,6 +36,7 @@ from skilltree.models.skill_model import (
     add_action_statistics,
     config_dict,
     dataset_moments,
+    decoder_input,
     encoder_actions,
     fit_action_statistics,
     reconstruction_loss,
@@ -171,8 +172,9 @@ class SpirlSkillModel(nn.Module):
         # SkillModel builds the modules; an encoder with 2D outputs gives the posterior's mean
         # and log-std, the decoder is exactly Stage 1's pi_l(a | s, z).
         self.encoder = SkillModel(config.skill_model_config(2 * d)).encoder
-        self.decoder = SkillModel(config.skill_model_config(d)).decoder
-        self._decoder_obs = config.skill_model_config(d).decoder_obs_indices()
+        stage1 = config.skill_model_config(d)
+        self.decoder = SkillModel(stage1).decoder
+        self._decoder_obs = stage1.decoder_obs_indices()
         self.prior = GaussianMLP(config.obs_dim, d, config.prior_hidden, config.prior_layers)
         self.normalizer = ObsNormalizer(config.obs_dim)
         add_action_statistics(self, config.act_dim, config.action_norm)
@@ -198,11 +200,8 @@ class SpirlSkillModel(nn.Module):
 
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """pi_l(s, z): (N, act_dim) actions in [-1, 1] (same form as `SkillModel.decode`)."""
-        obs = self.normalize_obs(obs_raw)
-        if self._decoder_obs is not None:
-            obs = obs[..., self._decoder_obs]
-        x = torch.cat([obs, torch.as_tensor(z, dtype=torch.float32)], -1)
-        return torch.tanh(self.decoder(x))
+        return torch.tanh(self.decoder(decoder_input(self.normalize_obs(obs_raw), z,
+                                                     self._decoder_obs)))
 
     def compute_losses(self, obs_win: torch.Tensor, act_win: torch.Tensor,
                        generator: torch.Generator) -> dict[str, torch.Tensor]:
