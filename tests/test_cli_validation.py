@@ -137,6 +137,9 @@ def test_a_baseline_refuses_the_same_dataset(tmp_path, monkeypatch, capsys, wide
                                         "(did you mean 'light switch'?)"),
     (["--pretrain.horizon", "5"],
      "train.skill_horizon (10) must equal pretrain.horizon (5), the skill model's horizon"),
+    (["--train.prior-mix", "1"], "train.prior_mix must be in [0, 1), got 1.0"),
+    (["--baselines.bc-sac.sac.prior-mix", "0.1"],
+     "baselines.bc_sac.sac.prior_mix must be 0: BC+SAC has no skill prior to explore with"),
     (["--pretrain.decoder-features", "gripper_*", "kettel_*"],
      "pretrain.decoder_features: 'kettel_*' matches none of the 13 observation features"),
 ])

@@ -333,6 +333,8 @@ _FRACTIONS = {
     "train.tau": (0.0, 1.0, "(0, 1]"),
     **{f"baselines.{m}.sac.gamma": (0.0, 1.0, "[0, 1]") for m in _SAC_SECTIONS},
     **{f"baselines.{m}.sac.tau": (0.0, 1.0, "(0, 1]") for m in _SAC_SECTIONS},
+    "train.prior_mix": (0.0, 1.0, "[0, 1)"),
+    **{f"baselines.{m}.sac.prior_mix": (0.0, 1.0, "[0, 1)") for m in _SAC_SECTIONS},
     "baselines.bc_sac.action_clip": (0.0, 1.0, "(0, 1)"),
     "baselines.cart.heldout_fraction": (0.0, 1.0, "[0, 1)"),
 }
@@ -371,6 +373,9 @@ def config_problems(cfg: Config) -> list[str]:
         v = _get(cfg, path)
         if not _in(v, lo, hi, interval):
             problems.append(f"{path} must be in {interval}, got {v}")
+    if cfg.baselines.bc_sac.sac.prior_mix != 0:
+        problems.append("baselines.bc_sac.sac.prior_mix must be 0: BC+SAC has no skill prior "
+                        f"to explore with, got {cfg.baselines.bc_sac.sac.prior_mix}")
     p, t = cfg.pretrain, cfg.train
     if p.num_skills < 2:
         problems.append(f"pretrain.num_skills (K) must be >= 2, got {p.num_skills}")

@@ -9,7 +9,9 @@ from the run's `train` section (`skilltree.config.train.method_train_config`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from skilltree.fingerprint import OMIT_AT_DEFAULT
 
 
 @dataclass
@@ -46,3 +48,9 @@ class SACSettings:
     """Layer norm before every hidden ReLU of the critics (see `skilltree.rl.critic`): without
     it the critic of a long run can diverge and take the policy with it (docs/design.md,
     "Critic stability: clipped states and layer norm"). False is the authors' plain MLP."""
+    prior_mix: float = field(default=0.0, metadata=OMIT_AT_DEFAULT)
+    """Exploration while collecting training data: each decision's skill is drawn from
+    (1 - prior_mix) * policy + prior_mix * prior instead of the policy alone (a Gaussian
+    skill's from the prior with probability prior_mix), so that a sharpened policy still tries
+    what the prior would; the losses and evaluations are unchanged. 0 (the paper's) is off;
+    methods without a prior (BC+SAC) must keep 0."""

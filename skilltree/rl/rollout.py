@@ -286,6 +286,23 @@ def tree_selector(tree: SoftDecisionTree, normalize: Callable[[torch.Tensor], to
     return select
 
 
+def mixture_selector(policy: SoftDecisionTree, prior: SoftDecisionTree,
+                     normalize: Callable[[torch.Tensor], torch.Tensor], prior_mix: float,
+                     rng: np.random.Generator) -> Selector:
+    """Training exploration: k ~ (1 - prior_mix) * policy(k | s) + prior_mix * prior(k | s),
+    one uniform per row as `tree_selector`'s ``sample`` (`TrainConfig.prior_mix`)."""
+    if not 0.0 <= prior_mix < 1.0:
+        raise ValueError(f"prior_mix must be in [0, 1), got {prior_mix}")
+
+    @torch.no_grad()
+    def select(obs: np.ndarray) -> np.ndarray:
+        x = normalize(torch.as_tensor(obs, dtype=torch.float32))
+        probs = (1.0 - prior_mix) * policy.probs(x) + prior_mix * prior.probs(x)
+        return sample_categorical(probs.numpy(), rng)
+
+    return select
+
+
 def fixed_selector(skill: int) -> Selector:
     """Always the same skill (the skill x subtask matrix)."""
     return lambda obs: np.full(len(obs), skill, dtype=np.int64)

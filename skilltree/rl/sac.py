@@ -51,7 +51,7 @@ from skilltree.rl import losses
 from skilltree.rl.critic import TwinCritic, polyak_update
 from skilltree.rl.loop import EnvFactory, train_online
 from skilltree.rl.replay import Batch, ReplayBuffer
-from skilltree.rl.rollout import Selector, tree_selector
+from skilltree.rl.rollout import Selector, mixture_selector, tree_selector
 from skilltree.runs import RunDir
 from skilltree.seeding import seed_everything
 from skilltree.tensorfiles import load_tensors, save_tensors
@@ -264,7 +264,8 @@ def nearest_code_distance(codebook: torch.Tensor) -> torch.Tensor:
 class SkillSACLearner:
     """A `SkillSAC` (tree or MLP policy) and its replay, in the shape `train_online` drives.
 
-    Warm-up samples skills from the prior, training from the policy. ``eval_modes`` maps
+    Warm-up samples skills from the prior, training from the policy (mixed with the prior
+    when ``prior_mix`` > 0: mode ``explore``). ``eval_modes`` maps
     metric-prefix suffixes to routings of the policy (`tree_selector`): Stage 2 evaluates the
     tree's sampled soft mixture (``eval_soft/``) and its most-probable leaf (``eval_hard/``);
     VQ-SPiRL's MLP policy its samples (``eval/``) and argmax (``eval_greedy/``).
@@ -278,9 +279,15 @@ class SkillSACLearner:
                  horizon: int, replay: ReplayBuffer, eval_modes: dict[str, str]):
         self.agent, self.decode, self.horizon, self.replay = agent, decode, horizon, replay
         self.eval_modes = dict(eval_modes)
+        if agent.config.prior_mix > 0:
+            self.train_mode = "explore"
 
     def selector(self, mode: str, num_envs: int, rng: np.random.Generator
                  ) -> tuple[Selector, torch.Tensor]:
+        if mode == "explore":
+            return mixture_selector(self.agent.policy, self.agent.prior, self.agent.normalize_obs,
+                                    self.agent.config.prior_mix, rng), \
+                self.agent.codebook.detach()
         net, routing = (self.agent.prior, "sample") if mode == "prior" else (self.agent.policy,
                                                                             mode)
         return tree_selector(net, self.agent.normalize_obs, routing, rng), \

@@ -268,6 +268,30 @@ def test_deterministic_action_is_the_squashed_mean_and_bounded() -> None:
     assert np.array_equal(sampled, agent.act(obs, "sample", np.random.default_rng(1)))
 
 
+def test_explore_takes_the_priors_sample_in_a_prior_mix_share_of_rows() -> None:
+    """With the policy's and the prior's Gaussians far apart, a row is the prior's clipped
+    sample in about `prior_mix` of rows and the policy's otherwise."""
+    model = _model()
+    policy = GaussianMLP(model.prior.in_dim, model.prior.out_dim, 8, 1)
+    prior = GaussianMLP(model.prior.in_dim, model.prior.out_dim, 8, 1)
+    with torch.no_grad():
+        for net, mean in ((policy, 1.0), (prior, -1.5)):
+            last = net.net[-1]
+            last.weight.zero_()
+            last.bias.copy_(torch.tensor([mean] * net.out_dim + [-8.0] * net.out_dim))
+    cfg = TrainConfig(critic_hidden=8, critic_layers=1, prior_mix=0.3)
+    agent = SquashedGaussianSAC(policy, lambda x: torch.as_tensor(x), cfg, 2.0, prior=prior)
+    obs = np.zeros((4000, model.prior.in_dim), dtype=np.float32)
+    z = agent.act(obs, "explore", np.random.default_rng(0))
+    from_prior = np.all(np.isclose(z, -1.5, atol=1e-2), axis=1)
+    from_policy = np.all(np.isclose(z, 2.0 * math.tanh(1.0), atol=1e-2), axis=1)
+    assert np.all(from_prior | from_policy)
+    assert abs(from_prior.mean() - 0.3) < 0.03
+    with pytest.raises(ValueError, match="prior"):
+        SquashedGaussianSAC(policy, lambda x: torch.as_tensor(x), cfg, 2.0).act(
+            obs, "explore", np.random.default_rng(0))
+
+
 def test_continuous_selector_and_action_replay_keep_rows_aligned() -> None:
     select = ContinuousSelector(lambda obs: obs[:, :2] * 10, num_envs=3, dim=2)
     obs = np.arange(12, dtype=np.float32).reshape(3, 4)

@@ -13,6 +13,7 @@ from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.rl.rollout import (
     HierarchicalCollector,
     fixed_selector,
+    mixture_selector,
     run_episodes,
     sample_categorical,
     summarize,
@@ -182,3 +183,33 @@ def test_tree_selectors() -> None:
     np.testing.assert_allclose(np.bincount(ks, minlength=3) / 4000, expected, atol=0.02)
     with pytest.raises(ValueError, match="rng"):
         tree_selector(tree, ident, "sample")
+
+
+def _one_skill_tree(skill: int) -> SoftDecisionTree:
+    """A depth-1 tree whose both leaves put almost all mass on `skill`."""
+    tree = SoftDecisionTree(1, 3, depth=1)
+    with torch.no_grad():
+        logits = torch.zeros(2, 3)
+        logits[:, skill] = 30.0
+        tree.leaf_logits.copy_(logits)
+    return tree
+
+
+def test_mixture_selector_draws_from_the_mixed_distribution() -> None:
+    policy, prior = _one_skill_tree(0), _one_skill_tree(2)
+    obs = np.zeros((8000, 1), dtype=np.float32)
+
+    def ident(x):
+        return x
+
+    ks = mixture_selector(policy, prior, ident, 0.25, np.random.default_rng(0))(obs)
+    np.testing.assert_allclose(np.bincount(ks, minlength=3) / len(ks), [0.75, 0.0, 0.25],
+                               atol=0.015)
+    # prior_mix 0 is the policy's own sample, draw for draw
+    tree = SoftDecisionTree(1, 3, depth=2)
+    x = np.random.default_rng(1).normal(size=(500, 1)).astype(np.float32)
+    np.testing.assert_array_equal(
+        mixture_selector(tree, prior, ident, 0.0, np.random.default_rng(3))(x),
+        tree_selector(tree, ident, "sample", np.random.default_rng(3))(x))
+    with pytest.raises(ValueError, match="prior_mix"):
+        mixture_selector(policy, prior, ident, 1.0, np.random.default_rng(0))

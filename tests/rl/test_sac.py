@@ -12,10 +12,11 @@ from skilltree.checkpoint import CheckpointStore
 from skilltree.errors import ArtifactError, SkillTreeError
 from skilltree.io import read_json
 from skilltree.rl import losses
-from skilltree.rl.replay import Batch
+from skilltree.rl.replay import Batch, ReplayBuffer
 from skilltree.rl.rollout import run_episodes, summarize, tree_selector
 from skilltree.rl.sac import (
     SkillSAC,
+    SkillSACLearner,
     TrainConfig,
     load_trained_policy,
     nearest_code_distance,
@@ -239,15 +240,17 @@ def _metric_rows(path):
             if r["name"] != "charts/env_steps_per_s"]
 
 
+@pytest.mark.parametrize("prior_mix", [0.0, 0.3])
 def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_skill_env,
-                                               kill_after) -> None:
+                                               kill_after, prior_mix) -> None:
     def model():
         return fake_skill_model(obs_dim=3, num_skills=3, code_dim=2, depth=2, horizon=2,
                                 decoder="linear", seed=2)
 
     cfg = _toy_config(num_envs=4, skill_horizon=2, total_env_steps=480, warmup_transitions=32,
                       batch_size=16, checkpoint_every=160, eval_every=240, eval_episodes=4,
-                      log_every=40, finetune_codebook=True, updates_per_step=0.75)
+                      log_every=40, finetune_codebook=True, updates_per_step=0.75,
+                      prior_mix=prior_mix)
 
     def factory(n, s):
         return two_skill_env(n, seed=s, horizon_steps=7)  # odd: skills cut by the time limit
@@ -284,6 +287,32 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, fake_skill_model, two_
     with pytest.raises(ArtifactError, match="another train configuration"):
         train(dataclasses.replace(cfg, delta=0.5), model(), factory, tmp_path / "b",
               resume=True, progress=False)
+
+
+def test_prior_mix_explores_with_the_prior_and_changes_only_the_collected_data(
+        tmp_path, fake_skill_model, two_skill_env) -> None:
+    model = fake_skill_model(obs_dim=3, num_skills=2, code_dim=2, depth=2, horizon=1,
+                             codebook=torch.eye(2), seed=1)
+    agent = SkillSAC(model, TrainConfig(skill_horizon=1, prior_mix=0.4, **SMALL))
+    learner = SkillSACLearner(agent, model.decode, 1, ReplayBuffer(8, 3), {"soft": "sample"})
+    assert learner.train_mode == "explore" and SkillSACLearner.train_mode == "sample"
+    with torch.no_grad():  # a policy sure of skill 0, a prior sure of skill 1
+        agent.policy.leaf_logits.copy_(torch.tensor([[30.0, 0.0]]).repeat(4, 1))
+        agent.prior.leaf_logits.copy_(torch.tensor([[0.0, 30.0]]).repeat(4, 1))
+    select, _ = learner.selector("explore", 4, np.random.default_rng(0))
+    assert abs(select(np.zeros((5000, 3), dtype=np.float32)).mean() - 0.4) < 0.03
+    select, _ = learner.selector("sample", 4, np.random.default_rng(0))  # evaluation: policy
+    assert select(np.zeros((500, 3), dtype=np.float32)).sum() == 0
+
+    runs = {}
+    for mix in (0.0, 0.5):
+        runs[mix] = train(_toy_config(total_env_steps=1000, prior_mix=mix), model,
+                          lambda n, s: two_skill_env(n, seed=s), tmp_path / f"mix{mix}",
+                          progress=False)
+    assert runs[0.5]["eval"]["hard"]["acs_mean"] >= 7.9  # it still learns the task
+    returns = {mix: [r["value"] for r in read_metrics(tmp_path / f"mix{mix}" / "metrics.csv")
+                     if r["name"] == "episode/return"] for mix in runs}
+    assert returns[0.0] != returns[0.5]
 
 
 def test_horizon_mismatch_is_a_user_error(tmp_path, fake_skill_model, two_skill_env) -> None:

@@ -91,7 +91,8 @@ class ActionReplay:
 class ContinuousLearner:
     """What `train_online` needs, for a `SquashedGaussianSAC` acting through `decode`.
 
-    Modes: warm-up and training both sample from the current policy (prior- or BC-initialised);
+    Modes: warm-up and training both sample from the current policy (prior- or BC-initialised;
+    training mixes in the prior's samples when ``prior_mix`` > 0, mode ``explore``);
     evaluation logs the sampled policy under ``eval/`` and its deterministic version under
     ``eval_deterministic/``.
     """
@@ -103,6 +104,8 @@ class ContinuousLearner:
     def __init__(self, agent: SquashedGaussianSAC, decode: Callable, horizon: int,
                  replay: ActionReplay):
         self.agent, self.decode, self.horizon, self.replay = agent, decode, horizon, replay
+        if agent.config.prior_mix > 0:  # the config refuses it for BC+SAC, which has no prior
+            self.train_mode = "explore"
 
     def selector(self, mode: str, num_envs: int, rng: np.random.Generator
                  ) -> tuple[Selector, torch.Tensor]:

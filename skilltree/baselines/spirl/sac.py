@@ -145,8 +145,23 @@ class SquashedGaussianSAC(nn.Module):
 
     def act(self, obs_raw: np.ndarray, mode: str, rng: np.random.Generator | None = None
             ) -> np.ndarray:
-        """(N, A) actions of the current policy (see `gaussian_act`)."""
-        return gaussian_act(self.policy, self.normalize, self.action_scale, obs_raw, mode, rng)
+        """(N, A) actions of the current policy (see `gaussian_act`); mode 'explore' takes each
+        row's z from the prior instead with probability `config.prior_mix` (the prior's
+        Gaussian sample clipped to the policy's range +-action_scale)."""
+        if mode != "explore":
+            return gaussian_act(self.policy, self.normalize, self.action_scale, obs_raw, mode,
+                                rng)
+        if self.prior is None or rng is None:
+            raise ValueError("mode 'explore' needs a prior and an rng")
+        z = gaussian_act(self.policy, self.normalize, self.action_scale, obs_raw, "sample", rng)
+        with torch.no_grad():
+            mean, log_std = self.prior(self.normalize(torch.as_tensor(np.asarray(obs_raw),
+                                                                      dtype=torch.float32)))
+        eps = rng.standard_normal(tuple(mean.shape)).astype(np.float32)
+        z_prior = np.clip(mean.numpy() + np.exp(log_std.numpy()) * eps,
+                          -self.action_scale, self.action_scale)
+        take = rng.random(len(z)) < self.config.prior_mix
+        return np.where(take[:, None], z_prior, z).astype(np.float32)
 
 
 @torch.no_grad()
