@@ -112,7 +112,10 @@ _KITCHEN_COMMON: dict[str, Any] = {
                  "steps": 6000,
                  # Standardised actions: the +-1 fingers no longer dominate what the codes
                  # encode (docs/design.md, "Stage 1: standardised actions").
-                 "action_norm": "std"},
+                 "action_norm": "std",
+                 # The decoder reads the robot only, so the code must say which object the arm
+                 # is heading for (docs/design.md, "Stage 1: a decoder that reads only the robot").
+                 "decoder_features": ("joint*", "finger*")},
     # delta 1.5 is the paper's Kitchen value. 600k env steps: the sparse reward waits on the
     # prior's exploration to find the first subtask, and simulation sets the pace of a Kitchen
     # run (docs/results/kitchen-mkbl-600k.md). The critic is two 256-wide layers, not the

@@ -89,3 +89,24 @@ def test_minikitchen_preset_collects_its_measured_dataset_size() -> None:
     assert cfg.collect.episodes == 2400
     assert cfg.dataset_ref() == "minikitchen/play-2400ep-s0-v0"
     assert resolve_preset("kitchen-mkbl").overrides.get("collect") is None  # Kitchen keeps 600
+
+
+@pytest.mark.parametrize("env", ["kitchen-mkbl", "kitchen-mlsh"])
+def test_kitchen_presets_decode_from_the_robot_alone(env: str) -> None:
+    """The Kitchen presets' decoder patterns resolve, on the real env, to every robot joint
+    feature (positions and velocities) and to no object feature."""
+    pytest.importorskip("gymnasium_robotics")
+    from skilltree.envs.factory import _play_env, check_feature_options
+    from skilltree.models.features import match_features
+
+    cfg = build_config(env=env)
+    check_feature_options(cfg)
+    play = _play_env(cfg.preset)
+    try:
+        names = tuple(play.feature_names)
+    finally:
+        play.close()
+    chosen = match_features(cfg.pretrain.decoder_features, names, "pretrain.decoder_features")
+    robot = [n for n in names if n.startswith(("joint", "finger"))]
+    assert list(chosen) == robot and len(robot) == 18
+    assert "microwave_angle" in names and "kettle_x" in names  # objects exist, but are not read
