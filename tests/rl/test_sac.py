@@ -305,14 +305,14 @@ def test_prior_mix_explores_with_the_prior_and_changes_only_the_collected_data(
     assert select(np.zeros((500, 3), dtype=np.float32)).sum() == 0
 
     runs = {}
-    for mix in (0.0, 0.5):
-        runs[mix] = train(_toy_config(total_env_steps=1000, prior_mix=mix), model,
+    for mix, steps in ((0.0, 400), (0.5, 1000)):  # the plain run only for its first episodes
+        runs[mix] = train(_toy_config(total_env_steps=steps, prior_mix=mix), model,
                           lambda n, s: two_skill_env(n, seed=s), tmp_path / f"mix{mix}",
                           progress=False)
     assert runs[0.5]["eval"]["hard"]["acs_mean"] >= 7.9  # it still learns the task
     returns = {mix: [r["value"] for r in read_metrics(tmp_path / f"mix{mix}" / "metrics.csv")
                      if r["name"] == "episode/return"] for mix in runs}
-    assert returns[0.0] != returns[0.5]
+    assert returns[0.0] and returns[0.0] != returns[0.5][:len(returns[0.0])]
 
 
 def test_horizon_mismatch_is_a_user_error(tmp_path, fake_skill_model, two_skill_env) -> None:
