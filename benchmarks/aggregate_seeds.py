@@ -16,19 +16,19 @@ import argparse
 import numpy as np
 import torch
 
+from skilltree.distill import HighLevelDataset
 from skilltree.io import read_json
 from skilltree.models.skill_model import SkillModel
 from skilltree.rl import losses
 from skilltree.runs import RunDir
-from skilltree.tensorfiles import load_tensors
 
 
 def policy_prior_kl(run: RunDir) -> float:
     model = SkillModel.load(run.checkpoints / "skill_model").eval()
-    data = load_tensors(run.checkpoints / "distill_rollouts.safetensors")
+    data = HighLevelDataset.load(run.checkpoints / "distill_rollouts.safetensors")
     with torch.no_grad():
-        log_pi = torch.log(data["policy_probs"].double().clamp_min(1e-12))
-        log_prior = model.prior_log_probs(data["states"].float()).double()
+        log_pi = torch.log(torch.from_numpy(data.policy_probs).clamp_min(1e-12))
+        log_prior = model.prior_log_probs(torch.from_numpy(data.states).float()).double()
         return float(losses.kl_to_prior(log_pi, log_prior).mean())
 
 

@@ -22,17 +22,12 @@ from skilltree.config import config_from_dict
 from skilltree.distill import HighLevelDataset, effective_dc_threshold, fit_distilled_tree
 from skilltree.io import read_json
 from skilltree.runs import RunDir
-from skilltree.tensorfiles import load_tensors
 
 CRITERIA = ("gini", "entropy", "best")
 
 
 def rollouts(run: RunDir) -> HighLevelDataset:
-    t = {k: v.numpy() for k, v in load_tensors(run.checkpoints /
-                                               "distill_rollouts.safetensors").items()}
-    return HighLevelDataset(states=t["states"], labels=t["labels"],
-                            trajectory_ids=t["trajectory_ids"], completed=t["completed"],
-                            policy_probs=t["policy_probs"])
+    return HighLevelDataset.load(run.checkpoints / "distill_rollouts.safetensors")
 
 
 def main() -> None:

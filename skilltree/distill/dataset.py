@@ -6,12 +6,17 @@ fitting) can trust its shapes and dtypes.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from skilltree.errors import DatasetError, SkillTreeError
+from skilltree.tensorfiles import load_tensors, save_tensors
+
+FIELDS = ("states", "labels", "trajectory_ids", "completed", "policy_probs")
+"""The arrays of a `HighLevelDataset`, also the names in its safetensors file."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,26 @@ class HighLevelDataset:
         if self.policy_probs is None:
             return self.labels
         return np.argmax(self.policy_probs, axis=1).astype(np.int64)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the arrays to a safetensors file (atomically; `policy_probs` only when set)."""
+        save_tensors(path, {name: getattr(self, name) for name in FIELDS
+                            if getattr(self, name) is not None})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> HighLevelDataset:
+        """The dataset `save` wrote (validated again on construction)."""
+        arrays = load_tensors(path, as_numpy=True)
+        return cls(**{name: arrays.get(name) for name in FIELDS})
+
+    def decision_index(self) -> np.ndarray:
+        """(N,) int64 position of each state within its trajectory (0 = its first decision);
+        states of one trajectory are in the order they were visited."""
+        index = np.zeros(len(self.trajectory_ids), dtype=np.int64)
+        for t in np.unique(self.trajectory_ids):
+            rows = np.flatnonzero(self.trajectory_ids == t)
+            index[rows] = np.arange(len(rows))
+        return index
 
     def select_trajectories(self, keep: np.ndarray) -> HighLevelDataset:
         """The dataset restricted to trajectories `keep` (ids), renumbered 0..len(keep)-1.

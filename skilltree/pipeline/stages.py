@@ -69,7 +69,6 @@ from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import train
 from skilltree.runs import RunDir
 from skilltree.subtasks import FAMILY_SUBTASKS
-from skilltree.tensorfiles import save_tensors
 
 console = Console()
 
@@ -164,10 +163,7 @@ def run_distill(cfg: Config) -> dict[str, Any]:
     dcfg = replace(cfg.distill, seed=cfg.seed)
     data = rollout_high_level(cfg, model, tree, codebook, dcfg.episodes,
                               cfg.seed + protocol.DISTILL_OFFSET)
-    save_tensors(run_dir.checkpoints / "distill_rollouts.safetensors", {
-        "states": data.states, "labels": data.labels, "trajectory_ids": data.trajectory_ids,
-        "completed": data.completed, "policy_probs": data.policy_probs,
-    })
+    data.save(run_dir.checkpoints / "distill_rollouts.safetensors")
     obs_dim = model.config.obs_dim
     feature_names = list(model.config.feature_names or [f"x{i}" for i in range(obs_dim)])
     skill_names = [f"skill {k}" for k in range(len(codebook))]

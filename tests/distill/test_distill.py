@@ -460,3 +460,19 @@ def test_effective_dc_threshold_lowers_until_enough_trajectories_pass():
     assert effective_dc_threshold(np.array([1, 1, 0]), 2, 0.0) == 0  # none > 2: keep the best
     with pytest.raises(SkillTreeError, match="dc_min_fraction must be in"):
         DistillConfig(dc_min_fraction=1.5)
+
+
+def test_save_load_round_trip_and_decision_index(tmp_path):
+    probs = np.full((5, 2), 0.5)
+    data = HighLevelDataset(states=np.arange(10.0).reshape(5, 2), labels=[0, 1, 1, 0, 1],
+                            trajectory_ids=[0, 0, 1, 1, 1], completed=[2, 3],
+                            policy_probs=probs)
+    data.save(tmp_path / "r.safetensors")
+    back = HighLevelDataset.load(tmp_path / "r.safetensors")
+    for name in ("states", "labels", "trajectory_ids", "completed", "policy_probs"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(data, name))
+    assert back.decision_index().tolist() == [0, 1, 0, 1, 2]
+    bare = HighLevelDataset(states=data.states, labels=data.labels,
+                            trajectory_ids=data.trajectory_ids, completed=data.completed)
+    bare.save(tmp_path / "b.safetensors")  # no policy_probs: none written, none read back
+    assert HighLevelDataset.load(tmp_path / "b.safetensors").policy_probs is None
