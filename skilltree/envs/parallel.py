@@ -19,8 +19,9 @@ MiniKitchen, one seed per env for the MuJoCo families) and each worker applies i
 same seeds give the same transitions with any number of workers.
 
 A failure ends the run rather than hanging it: a worker that dies, raises, or sends no reply
-within `timeout_s` raises a one-line `EnvWorkerError` naming the worker, its env indices and the
-cause (the signal or exit code, or the exception's first line), after every worker is stopped.
+within `timeout_s` (of this process's waiting: a paused job does not age it) raises a one-line
+`EnvWorkerError` naming the worker, its env indices and the cause (the signal or exit code, or
+the exception's first line), after every worker is stopped.
 Replies are awaited together with the workers' process sentinels, so a death is noticed at once.
 Workers are stopped by `close()`, by any failure, when the env is garbage collected or the
 interpreter exits (`weakref.finalize`), and stop by themselves when the parent's pipe closes.
@@ -68,6 +69,12 @@ def default_start_method() -> str:
     else `spawn`."""
     return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
 
+
+
+WAIT_SLICE_S = 1.0
+"""The longest single wait for a worker's reply; the reply timeout counts these slices, so a
+run paused with its workers (Ctrl-Z, then fg) resumes instead of timing out."""
+_clock = time.monotonic
 
 class ParallelEnv:
     """N envs of one family stepped in `workers` processes (see the module docstring).
@@ -265,14 +272,18 @@ class ParallelEnv:
         any failure raises `EnvWorkerError`."""
         waiting, out = list(workers), {}
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + timeout_s
+        waited = 0.0
         while waiting:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            if waited >= timeout_s:
                 self._procs[waiting[0]].kill()  # a worker that does not answer is not asked
                 self._fail(waiting[0], f"sent no reply to '{command}' within {timeout_s:g} s")
             handles = [self._conns[w] for w in waiting]
-            ready = wait(handles + [self._procs[w].sentinel for w in waiting], remaining)
+            slice_s = min(WAIT_SLICE_S, timeout_s - waited)
+            started = _clock()
+            ready = wait(handles + [self._procs[w].sentinel for w in waiting], slice_s)
+            # A wait is credited at most its slice: while this process was stopped (Ctrl-Z,
+            # SIGSTOP of the job) the clock ran on, but the workers were not being waited for.
+            waited += min(_clock() - started, slice_s)
             for w in list(waiting):
                 conn, dead = self._conns[w], self._procs[w].sentinel in ready
                 if conn in ready or (dead and conn.poll()):

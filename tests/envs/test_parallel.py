@@ -208,6 +208,27 @@ def test_a_worker_that_stops_answering_times_out() -> None:
     assert _wait_gone(env.pids) == []
 
 
+def test_a_paused_job_resumes_instead_of_timing_out(monkeypatch) -> None:
+    """The clock jumps 10 minutes during one wait, as when the job (parent and workers) is
+    stopped with Ctrl-Z and resumed with fg: the replies still count, nothing times out."""
+    import time
+
+    from skilltree.envs import parallel
+
+    env = mini_parallel(4, 0, 2, timeout_s=5.0)
+    expected = mini_parallel(4, 0, 2, timeout_s=60.0)
+    readings = iter(range(10**6))
+    monkeypatch.setattr(parallel, "_clock",
+                        lambda: time.monotonic() + (600.0 if next(readings) >= 1 else 0.0))
+    try:
+        for _ in range(3):
+            np.testing.assert_array_equal(env.step(np.zeros((4, 3)))[0],
+                                          expected.step(np.zeros((4, 3)))[0])
+    finally:
+        env.close()
+        expected.close()
+
+
 def test_close_leaves_no_process() -> None:
     env = mini_parallel(6, 0, 3)
     pids = env.pids
