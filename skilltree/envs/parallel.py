@@ -55,6 +55,12 @@ MIRRORED = ("obs_dim", "act_dim", "subtasks", "tasks", "feature_names", "max_epi
 STOP_GRACE_S = 5.0
 """How long workers get to close their envs before they are terminated."""
 
+WAIT_SLICE_S = 1.0
+"""The longest single wait for a worker's reply; the reply timeout counts these slices, so a
+run paused with its workers (Ctrl-Z, then fg) resumes instead of timing out."""
+_clock = time.monotonic
+"""The clock the reply timeout reads (a module attribute, so a test can make it jump)."""
+
 
 def env_slices(num_envs: int, workers: int) -> list[tuple[int, int]]:
     """Contiguous [start, stop) env indices of each worker, sizes differing by at most one
@@ -69,12 +75,6 @@ def default_start_method() -> str:
     else `spawn`."""
     return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
 
-
-
-WAIT_SLICE_S = 1.0
-"""The longest single wait for a worker's reply; the reply timeout counts these slices, so a
-run paused with its workers (Ctrl-Z, then fg) resumes instead of timing out."""
-_clock = time.monotonic
 
 class ParallelEnv:
     """N envs of one family stepped in `workers` processes (see the module docstring).
