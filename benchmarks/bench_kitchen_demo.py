@@ -4,7 +4,8 @@ Prints per-subtask success inside chains, steps per subtask, trajectory lengths 
 4-subtask chains, against the 280-step episode), simulator faults and the generation time, then
 one JSON line with the same figures.
 
-    python benchmarks/bench_kitchen_demo.py --episodes 50 --workers 2 [--out results.json]
+    python benchmarks/bench_kitchen_demo.py --episodes 50 --workers 2 [--demonstrator feedback]
+        [--out results.json]
 """
 
 from __future__ import annotations
@@ -19,7 +20,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from skilltree.envs.franka import DEFAULT_NOISE, generate_kitchen_play_results  # noqa: E402
+from skilltree.envs.franka import (  # noqa: E402
+    DEFAULT_NOISE,
+    DEMONSTRATORS,
+    generate_kitchen_play_results,
+)
 from skilltree.envs.kitchen import SUBTASKS  # noqa: E402
 from skilltree.io import write_json  # noqa: E402
 
@@ -30,12 +35,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--noise", type=float, default=DEFAULT_NOISE)
+    parser.add_argument("--demonstrator", choices=DEMONSTRATORS, default="plan")
     parser.add_argument("--out", type=str, default=None, help="also write the figures as JSON")
     args = parser.parse_args()
 
     start = time.perf_counter()
     results = generate_kitchen_play_results(  # first draws only: what the expert achieves
-        args.episodes, args.seed, workers=args.workers, noise=args.noise
+        args.episodes, args.seed, workers=args.workers, noise=args.noise,
+        demonstrator=args.demonstrator,
     )
     seconds = time.perf_counter() - start
 
@@ -64,6 +71,7 @@ def main() -> None:
         "seed": args.seed,
         "workers": args.workers,
         "noise": args.noise,
+        "demonstrator": args.demonstrator,
         "generation_seconds": round(seconds, 2),
         "env_steps": total_steps,
         "steps_per_second": round(total_steps / seconds, 1),

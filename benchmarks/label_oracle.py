@@ -3,7 +3,8 @@ reproduces in closed loop, against the same policy told nothing (Franka Kitchen,
 Office-like).
 
     python benchmarks/label_oracle.py [--env kitchen-mkbl|calvin|office] --episodes 660
-        --held-out 90 --seed 0 --out DIR [--train-episodes N] [--demos N] [--steps N]
+        --held-out 90 --seed 0 --out DIR [--demonstrator plan|feedback] [--train-episodes N]
+        [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
@@ -150,6 +151,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--episodes", type=int, default=660,
                         help="play trajectories collected (`skilltree collect`, reused if present)")
     parser.add_argument("--data-seed", type=int, default=0, help="seed of the demonstrator")
+    parser.add_argument("--demonstrator", choices=["plan", "feedback"], default="plan",
+                        help="Franka Kitchen's demonstrator (collect.demonstrator)")
     parser.add_argument("--collect-workers", type=int, default=None,
                         help="processes generating the play data if it is missing")
     parser.add_argument("--held-out", type=int, default=90,
@@ -178,7 +181,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     info = collect(CollectConfig(episodes=args.episodes, seed=args.data_seed,
-                                 workers=args.collect_workers), preset.family, progress=False)
+                                 workers=args.collect_workers, demonstrator=args.demonstrator),
+                   preset.family, progress=False)
     data = load_play_data(preset, info["dataset_id"])
     timings["data_s"] = time.perf_counter() - t0
     fraction = args.held_out / len(data.episodes)
@@ -191,6 +195,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     policies: dict[str, BCPolicy] = {}
     result: dict[str, Any] = {
         "env": args.env,
+        "demonstrator": args.demonstrator,
         "dataset_id": info["dataset_id"],
         "dataset_generated": not info["skipped"],
         "val_fraction": fraction,

@@ -104,7 +104,8 @@ def _collect_kitchen(
     noise = DEFAULT_NOISE if config.noise is None else float(config.noise)
     return _generate_and_write(
         lambda cb: generate_kitchen_play_episodes(
-            config.episodes, seed=config.seed, progress=cb, workers=workers, noise=noise
+            config.episodes, seed=config.seed, progress=cb, workers=workers, noise=noise,
+            demonstrator=config.demonstrator,
         ),
         config, dataset_id, root, progress,
         progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
@@ -112,11 +113,12 @@ def _collect_kitchen(
         description=(
             "Franka Kitchen (gymnasium-robotics FrankaKitchen-v1) task-agnostic play data: each "
             "trajectory does 2-4 random subtasks in a random feasible order (never the MKBL or "
-            "MLSH sequence), by noisy scripted IK experts with a per-trajectory style."
+            f"MLSH sequence), by noisy scripted IK experts ({config.demonstrator}) with a "
+            "per-trajectory style."
         ),
         algorithm_name="skilltree scripted Kitchen experts",
         metadata={"workers": workers, "noise": noise, "max_episode_steps": PLAY_MAX_STEPS,
-                  "obs_layout": "named"},
+                  "obs_layout": "named", "demonstrator": config.demonstrator},
         summary_extra={"workers": workers},
     )
 

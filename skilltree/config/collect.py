@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import Literal
 
 from skilltree.errors import SkillTreeError
-from skilltree.fingerprint import EXECUTION
+from skilltree.fingerprint import EXECUTION, OMIT_AT_DEFAULT
 
 
 @dataclass
@@ -19,12 +20,16 @@ class CollectConfig:
     """Seed of the demonstrator; independent of the run seed so all seeds share one dataset."""
     noise: float | None = None
     """Expert action-noise scale; None = the demonstrator's default."""
+    demonstrator: Literal["plan", "feedback"] = field(default="plan", metadata=OMIT_AT_DEFAULT)
+    """Franka Kitchen only: `plan` tracks each subtask's plan over time; `feedback` acts on the
+    current observation, subtask and per-trajectory style alone (a closed-loop policy can
+    imitate it). Other families have one demonstrator."""
     workers: int | None = field(default=None, metadata=EXECUTION)
     """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
     None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's
     generator is vectorised and ignores it."""
     dataset_id: str | None = None
-    """Minari id to write; default `<family>/play-<episodes>ep-s<seed>-v0`."""
+    """Minari id to write; default `<family>/play-<episodes>ep-s<seed>[-feedback]-v0`."""
     overwrite: bool = False
     """Regenerate even if a complete dataset with this id exists."""
 
@@ -38,4 +43,5 @@ class CollectConfig:
     def resolved_dataset_id(self, family: str) -> str:
         if self.dataset_id is not None:
             return self.dataset_id
-        return f"{family}/play-{self.episodes}ep-s{self.seed}-v0"
+        tag = "" if self.demonstrator == "plan" else f"-{self.demonstrator}"
+        return f"{family}/play-{self.episodes}ep-s{self.seed}{tag}-v0"

@@ -2,11 +2,14 @@
 
 Layers, bottom to top: `kinematics` (rotations, IK), `motion` (servo feed-forward, speed
 profiles), `plans` (per-subtask Cartesian plans), `pregrasp` (pre-grasp search and its frozen
-table), `expert` (`KitchenExpert`), `play` (play-episode generation in worker processes).
+table), `expert` (`KitchenExpert`, which tracks a plan over time), `feedback` (`FeedbackExpert`,
+whose action is a function of the observation), `play` (play-episode generation in worker
+processes).
 Measurements behind the design: docs/design.md, "Franka Kitchen expert".
 """
 
 from skilltree.envs.franka.expert import KitchenExpert
+from skilltree.envs.franka.feedback import FeedbackDriver, FeedbackExpert, FeedbackStyle
 from skilltree.envs.franka.kinematics import (
     ARM,
     ArmKinematics,
@@ -29,6 +32,7 @@ from skilltree.envs.franka.plans import (
 from skilltree.envs.franka.play import (
     BLOCKED_BY,
     DEFAULT_NOISE,
+    DEMONSTRATORS,
     PHASES,
     PLAY_MAX_STEPS,
     PlayResult,
@@ -54,12 +58,16 @@ __all__ = [
     "ARM",
     "BLOCKED_BY",
     "DEFAULT_NOISE",
+    "DEMONSTRATORS",
     "JOINT_TASKS",
     "PHASES",
     "PLAY_MAX_STEPS",
     "PREGRASP_TABLE",
     "ArmKinematics",
     "ExpertStyle",
+    "FeedbackDriver",
+    "FeedbackExpert",
+    "FeedbackStyle",
     "JointTask",
     "KitchenExpert",
     "Plan",

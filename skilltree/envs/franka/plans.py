@@ -68,6 +68,9 @@ class Plan:
     pregrasp: tuple[np.ndarray, np.ndarray]
     grip: float
     segments: tuple[Segment, ...]
+    joint: tuple[str, float, float] | None = None
+    """Joint tasks: (joint, target, end): the operate segment moves the joint from its value at
+    planning time to `end`; the subtask is achieved once it passes `target`."""
 
 
 def line(phase: str, p0: np.ndarray, r0: np.ndarray, p1: np.ndarray, r1: np.ndarray) -> Segment:
@@ -306,7 +309,8 @@ def plan_joint_task(
     if task.exit is not None:  # e.g. below the open hinge door, which hangs in the way
         exit_line = line("exit", back, r_end, np.asarray(task.exit), r_end)
         segments.append(replace(exit_line, joint_space=True))
-    return Plan((pre, rot), 1.0 if task.grasp else -1.0, tuple(segments))
+    grip_at_start = 1.0 if task.grasp else -1.0
+    return Plan((pre, rot), grip_at_start, tuple(segments), (task.joint, target, start + delta))
 
 
 KETTLE_LIFT = 0.05

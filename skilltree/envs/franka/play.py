@@ -15,6 +15,7 @@ import numpy as np
 
 from skilltree.data.episode import Episode
 from skilltree.envs.franka.expert import KitchenExpert
+from skilltree.envs.franka.feedback import FeedbackDriver, FeedbackStyle
 from skilltree.envs.franka.plans import ExpertStyle
 from skilltree.envs.kitchen import MKBL, MLSH, SUBTASKS, FrankaKitchenEnv
 
@@ -22,6 +23,9 @@ DEFAULT_NOISE = 0.05
 """Default scale of the expert's action noise (std, in action units; sampled 0.5-1.5x)."""
 PLAY_MAX_STEPS = 520
 """Hard cap on a play trajectory's length, above the longest 4-subtask chain."""
+DEMONSTRATORS: tuple[str, ...] = ("plan", "feedback")
+"""`plan`: `KitchenExpert`, which tracks a per-subtask plan over time; `feedback`:
+`FeedbackDriver`, whose action is a function of the observation, the subtask and the style."""
 FORBIDDEN_SEQUENCES = (MKBL, MLSH)
 """Play trajectories never perform exactly an evaluation task's sequence."""
 
@@ -92,25 +96,34 @@ def run_play_episode(
     obs_layout: str = "named",
     chain: Sequence[str] | None = None,
     max_steps: int = PLAY_MAX_STEPS,
+    demonstrator: str = "plan",
 ) -> PlayResult:
     """Generate one play trajectory on the play env (no task, no reward), fully from `seed`.
 
     It ends a random 0-7 idle steps after the expert's last subtask (or at `max_steps`) and is
-    marked truncated at its last step.
+    marked truncated at its last step. `demonstrator` is one of DEMONSTRATORS (`feedback` reads
+    the named observation layout).
     """
+    if demonstrator not in DEMONSTRATORS:
+        raise ValueError(f"unknown Kitchen demonstrator '{demonstrator}'; valid: "
+                         f"{', '.join(DEMONSTRATORS)}")
     rng = np.random.default_rng(seed)
     chain = tuple(chain) if chain is not None else sample_play_subtasks(rng)
-    style = ExpertStyle.sample(rng, noise)
+    feedback = demonstrator == "feedback"
+    style = FeedbackStyle.sample(rng, noise) if feedback else ExpertStyle.sample(rng, noise)
     env = FrankaKitchenEnv(tasks=(), obs_layout=obs_layout, max_episode_steps=max_steps)
     try:
         reset_seed = int(rng.integers(2**31))
         obs, _ = env.reset(seed=reset_seed)
         tail = int(rng.integers(0, 8))
-        expert = KitchenExpert(env, chain, rng, style)
+        if isinstance(style, FeedbackStyle):
+            expert: KitchenExpert | FeedbackDriver = FeedbackDriver(env, chain, rng, style)
+        else:
+            expert = KitchenExpert(env, chain, rng, style)
         observations, actions, labels, phases, done_rows = [obs], [], [], [], []
         fault = None
         while len(actions) < max_steps:
-            action = expert.act()
+            action = expert.act(obs) if isinstance(expert, FeedbackDriver) else expert.act()
             if expert.done:
                 if tail == 0:
                     break
@@ -160,13 +173,15 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
-def _play_worker(args: tuple[int, int, float, str, int, bool]) -> PlayResult:
-    """One play episode from (seed, index, noise, obs_layout, max_steps, redraw): the first
-    valid of up to MAX_ATTEMPTS draws when redraw, else the first draw (a pool job, picklable)."""
-    seed, index, noise, obs_layout, max_steps, redraw = args
+def _play_worker(args: tuple[int, int, float, str, int, bool, str]) -> PlayResult:
+    """One play episode from (seed, index, noise, obs_layout, max_steps, redraw, demonstrator):
+    the first valid of up to MAX_ATTEMPTS draws when redraw, else the first draw (a pool job,
+    picklable)."""
+    seed, index, noise, obs_layout, max_steps, redraw, demonstrator = args
     for attempt in range(MAX_ATTEMPTS if redraw else 1):
         result = run_play_episode(
-            episode_seed(seed, index, attempt), noise, obs_layout, max_steps=max_steps
+            episode_seed(seed, index, attempt), noise, obs_layout, max_steps=max_steps,
+            demonstrator=demonstrator,
         )
         if result.valid:
             break
@@ -182,6 +197,7 @@ def generate_kitchen_play_results(
     obs_layout: str = "named",
     max_steps: int = PLAY_MAX_STEPS,
     redraw: bool = False,
+    demonstrator: str = "plan",
 ) -> list[PlayResult]:
     """`run_play_episode` for episodes 0..num_episodes-1, in `workers` processes, results in
     episode order. The processes are spawned (the caller's threads and torch state are not
@@ -191,7 +207,9 @@ def generate_kitchen_play_results(
     redraw=False keeps every first draw (what the demonstrator achieves, for measuring);
     redraw=True replaces an invalid trajectory by a new draw (for datasets).
     """
-    jobs = [(seed, i, noise, obs_layout, max_steps, redraw) for i in range(num_episodes)]
+    jobs = [
+        (seed, i, noise, obs_layout, max_steps, redraw, demonstrator) for i in range(num_episodes)
+    ]
     results: list[PlayResult] = []
     if workers <= 1 or num_episodes <= 1:
         for job in jobs:
@@ -215,6 +233,7 @@ def generate_kitchen_play_episodes(
     workers: int = 2,
     noise: float = DEFAULT_NOISE,
     obs_layout: str = "named",
+    demonstrator: str = "plan",
 ) -> list[Episode]:
     """Task-agnostic Franka Kitchen play data, like the human "kitchen-mixed" data.
 
@@ -224,9 +243,11 @@ def generate_kitchen_play_episodes(
     `Episode.subtasks` labels each step with the subtask being pursued (index into SUBTASKS, -1
     idle); `extras["subtask_done"]` (T, 7) holds the completion events after each step and
     `extras["phase"]` (T,) the expert's phase (index into PHASES). Deterministic for a seed,
-    whatever `workers`; `progress(n_done)` is called after each trajectory.
+    whatever `workers`; `progress(n_done)` is called after each trajectory. `demonstrator`:
+    see DEMONSTRATORS.
     """
     results = generate_kitchen_play_results(
-        num_episodes, seed, progress, workers, noise, obs_layout, redraw=True
+        num_episodes, seed, progress, workers, noise, obs_layout, redraw=True,
+        demonstrator=demonstrator,
     )
     return [replace(r.episode, id=i) for i, r in enumerate(results)]
