@@ -49,8 +49,8 @@ FINGER_STILL = 0.03
 (the fingers' sum, not each: a handle pushed sideways moves both fingers the same way)."""
 TRANSIT_TAU = 0.35
 """Time constant (s) of a joint-space move's final approach to its goal."""
-AT_CONFIG = 0.03
-"""Largest joint error (rad) at which a joint-space move has arrived."""
+AT_EXIT = 0.09
+"""Largest joint error (rad) at which the move below the open hinge door has arrived."""
 PUSH_LEAD = 3.0
 """A push is commanded this many steps of travel ahead of the pushed joint (the compliant arm
 lags the knob or lever it pushes)."""
@@ -105,7 +105,6 @@ class FeedbackExpert:
         self.scratch = mujoco.MjData(model)
         self.canon = mujoco.MjData(model)
         self.initial_qpos = np.asarray(initial_qpos, dtype=np.float64).copy()
-        self._plans: dict[tuple[str, int, tuple[float, ...]], Plan] = {}
 
     # -- the observation's state ------------------------------------------------------------
     def _load(self, obs: np.ndarray) -> None:
@@ -215,7 +214,7 @@ class FeedbackExpert:
             if task.exit is not None:
                 q_exit = self.kin.solve(q_pre, np.asarray(task.exit), g.rot, posture=q_pre,
                                         iters=60)
-                if float(np.max(np.abs(q_exit - g.q))) > AT_CONFIG * 3:
+                if float(np.max(np.abs(q_exit - g.q))) > AT_EXIT:
                     return Command(self._to_config(g.q, q_exit, style), grip, "exit")
             return Command(np.zeros(ARM), grip, "finished", finished=True)
         at = np.linalg.norm(g.pos - grasp_pos)
@@ -263,7 +262,7 @@ class FeedbackExpert:
             return Command(np.zeros(ARM), 1.0, "finished", finished=True)
         carried = g.holding and np.linalg.norm(handle - g.pos) < KETTLE_HOLD
         if carried:
-            path = [grasp_pos + offset * 0.0, lift(1.0)[0], carry(1.0)[0], place_pos]
+            path = [grasp_pos, lift(1.0)[0], carry(1.0)[0], place_pos]
             pos, phase = _along(g.pos, path, self._step_length(style, 0.6),
                                 ("lift", "carry", "lower"))
             return Command(self._to_pose(g.q, pos, rot, q_pre, style), -1.0, phase)
