@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -99,3 +100,25 @@ def test_a_damaged_artifact_makes_its_stage_not_done(tmp_path):
     assert rd.damaged("pretrain") == [f"{model} (missing)"]
     rd.done_marker("pretrain").write_text('{"stage": "pre')  # a torn marker: not done
     assert not rd.is_done("pretrain", "fp")
+
+
+def test_a_sweep_cell_held_by_another_process_fails_without_touching_its_folder(holder):
+    from skilltree.config import build_config
+    from skilltree.sweep.plan import FAILED_MARKER, Cell
+    from skilltree.sweep.worker import execute_cell
+
+    proc, run = holder
+    cfg = build_config("minikitchen")
+    cfg = replace(cfg, runs_root=run.parent, run_name=run.name)
+    ran = []
+    cell = Cell("minikitchen-mkbl", "skilltree", 0, cfg, ran.append, "fp")
+    assert cell.run_dir == run
+    def files() -> list[str]:
+        return sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file())
+
+    before = files()
+    outcome = execute_cell(cell)
+    assert outcome.status == "failed" and not ran
+    assert outcome.error.startswith("RunLockedError") and f"pid {proc.pid}" in outcome.error
+    assert files() == before  # no marker written into the holder's folder
+    assert not (run / FAILED_MARKER).exists()

@@ -12,7 +12,7 @@ import torch
 
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
-from skilltree.runs import RunDir
+from skilltree.runs import RunDir, RunLockedError
 from skilltree.sweep.plan import (
     ATTEMPT_MARKER,
     CELL_LOG,
@@ -33,7 +33,11 @@ def init_worker() -> None:
 def execute_cell(cell: Cell) -> CellOutcome:
     """Run one cell, logging its console output to sweep.log; never raises for a cell's error."""
     init_worker()
-    run_dir = RunDir(cell.run_dir).create()
+    try:
+        run_dir = RunDir(cell.run_dir).create()
+    except RunLockedError as exc:  # another process runs this cell: leave its folder alone
+        return CellOutcome(cell.env, cell.method, cell.seed, "failed", 0.0, str(cell.run_dir),
+                           f"RunLockedError: {exc}".splitlines()[0])
     run_dir.done_marker(DONE_STAGE).unlink(missing_ok=True)
     run_dir.file(FAILED_MARKER).unlink(missing_ok=True)
     # Resume checkpoints only if the interrupted attempt ran this same configuration; after a
