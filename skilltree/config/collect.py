@@ -22,8 +22,8 @@ class CollectConfig:
     """Expert action-noise scale; None = the demonstrator's default."""
     demonstrator: Literal["plan", "feedback"] = field(default="plan", metadata=OMIT_AT_DEFAULT)
     """Franka Kitchen only: `plan` tracks each subtask's plan over time; `feedback` acts on the
-    current observation, subtask and per-trajectory style alone (a closed-loop policy can
-    imitate it). Other families have one demonstrator."""
+    current observation, subtask and per-trajectory style alone. Other families have one
+    demonstrator."""
     workers: int | None = field(default=None, metadata=EXECUTION)
     """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
     None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's

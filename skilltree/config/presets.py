@@ -157,16 +157,17 @@ ALIASES["kitchen"] = "kitchen-mkbl"
 """`--env kitchen` is Franka Kitchen MKBL, like `--env minikitchen`."""
 
 # -- CALVIN-like and Office-like tasks on OGBench manipspace (the `ogbench` extra) -----------------
-def _ogbench_common(num_skills: int, dc_threshold: int) -> dict[str, Any]:
+def _ogbench_common(num_skills: int, dc_threshold: int, stage1_steps: int) -> dict[str, Any]:
     """The paper's K and DC threshold, a depth-6 prior / policy tree, and budgets sized for the
     2-core machine: MuJoCo steps these scenes hundreds of times slower than MiniKitchen
     (speeds: docs/design.md), so Stage 2 gets 100k env steps and distillation / evaluation
     fewer roll-outs.
     600 play trajectories (the paper's data: 1,239 CALVIN, 2,331 Office). Stage 1 standardises
-    the actions, whose gripper dimension would otherwise carry half their variance."""
+    the actions, whose gripper dimension would otherwise carry half their variance, and runs
+    `stage1_steps` steps (docs/results/ogbench-skills.md)."""
     return {
         "collect": {"episodes": 600},
-        "pretrain": {"num_skills": num_skills, "prior_depth": 6, "steps": 6000,
+        "pretrain": {"num_skills": num_skills, "prior_depth": 6, "steps": stage1_steps,
                      "action_norm": "std"},
         "train": {"delta": 1.5, "total_env_steps": 100_000, "critic_layers": 2,
                   "eval_every": 50_000, "checkpoint_every": 50_000},
@@ -195,7 +196,7 @@ PRESETS["calvin"] = EnvPreset(
     play_env_id="Scene-v0",
     tasks=CALVIN,
     max_episode_steps=360,
-    overrides=_ogbench_common(num_skills=8, dc_threshold=2),
+    overrides=_ogbench_common(num_skills=8, dc_threshold=2, stage1_steps=12_000),
     budget_overrides={"tiny": _OGBENCH_TINY},
 )
 PRESETS["office"] = EnvPreset(
@@ -205,7 +206,7 @@ PRESETS["office"] = EnvPreset(
     play_env_id="Cube-v0",
     tasks=OFFICE,
     max_episode_steps=350,
-    overrides=_ogbench_common(num_skills=16, dc_threshold=1),
+    overrides=_ogbench_common(num_skills=16, dc_threshold=1, stage1_steps=6000),
     budget_overrides={"tiny": _OGBENCH_TINY},
 )
 
