@@ -32,6 +32,13 @@ MAX_STALL = 4
 """Steps a closed-loop push may sit at the end of its path without reaching its target."""
 
 
+def check_subtasks(names: Sequence[str]) -> None:
+    """Raise ValueError naming the first of `names` that is not a Kitchen subtask."""
+    for name in names:
+        if name not in SUBTASKS:
+            raise ValueError(f"unknown Kitchen subtask '{name}'; valid: {', '.join(SUBTASKS)}")
+
+
 class KitchenExpert:
     """Scripted expert that performs a list of Kitchen subtasks in order on a FrankaKitchenEnv.
 
@@ -50,9 +57,7 @@ class KitchenExpert:
         style: ExpertStyle | None = None,
         retries: int = 1,
     ):
-        for name in subtasks:
-            if name not in SUBTASKS:
-                raise ValueError(f"unknown Kitchen subtask '{name}'; valid: {', '.join(SUBTASKS)}")
+        check_subtasks(subtasks)
         self.env = env
         self.model = env.model
         self.data = env.data

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from skilltree.envs.franka.expert import check_subtasks
 from skilltree.envs.franka.kinematics import ARM, ArmKinematics, matrix_to_rotvec
 from skilltree.envs.franka.motion import ANGULAR_SPEED, LINEAR_SPEED, ServoFeedForward
 from skilltree.envs.franka.plans import JOINT_TASKS, RETREAT, ExpertStyle, Plan, plan_subtask
@@ -105,6 +106,7 @@ class FeedbackExpert:
         self.scratch = mujoco.MjData(model)
         self.canon = mujoco.MjData(model)
         self.initial_qpos = np.asarray(initial_qpos, dtype=np.float64).copy()
+        self._plans: dict[tuple[str, FeedbackStyle], _Canonical] = {}
 
     # -- the observation's state ------------------------------------------------------------
     def _load(self, obs: np.ndarray) -> None:
@@ -120,18 +122,26 @@ class FeedbackExpert:
         self.scratch.qvel[:9] = obs[9:18]
         mujoco.mj_forward(self.model, self.scratch)
 
-    def _plan(self, name: str, style: FeedbackStyle) -> Plan:
-        """The subtask's plan at its canonical state: its joint at 0 (the kettle at its reset
-        pose), the rest as observed, the random draws seeded by the style."""
-        self.canon.qpos[:] = self.scratch.qpos
-        if name == "kettle":
-            self.canon.qpos[23:30] = self.initial_qpos[23:30]
-        else:
-            self.canon.qpos[self._qpos_address(name)] = 0.0
-        mujoco.mj_kinematics(self.model, self.canon)
-        variant, _ = PREGRASP_TABLE[name]
-        rng = np.random.default_rng([style.plan_seed, SUBTASKS.index(name)])
-        return plan_subtask(self.canon, name, style.expert, rng, variant)
+    def _canonical(self, name: str, style: FeedbackStyle) -> _Canonical:
+        """The subtask's plan at its canonical state (its joint at 0, the kettle at its reset
+        pose; the random draws seeded by the style) and its pre-grasp configuration. The plan
+        reads only the subtask's own object, whose canonical pose is fixed, so both are
+        functions of (name, style) and are made once."""
+        key = (name, style)
+        if key not in self._plans:
+            self.canon.qpos[:] = self.scratch.qpos
+            if name == "kettle":
+                self.canon.qpos[23:30] = self.initial_qpos[23:30]
+            else:
+                self.canon.qpos[self._qpos_address(name)] = 0.0
+            mujoco.mj_kinematics(self.model, self.canon)
+            variant, nominal = PREGRASP_TABLE[name]
+            rng = np.random.default_rng([style.plan_seed, SUBTASKS.index(name)])
+            plan = plan_subtask(self.canon, name, style.expert, rng, variant)
+            q_pre = self.kin.solve(nominal, *plan.pregrasp, posture=nominal, iters=40, tol=1e-6)
+            handle = self.canon.site("kettle_site").xpos.copy()
+            self._plans[key] = _Canonical(plan, q_pre, handle)
+        return self._plans[key]
 
     def _qpos_address(self, name: str) -> int:
         return int(self.model.jnt_qposadr[self.model.joint(JOINT_TASKS[name].joint).id])
@@ -167,15 +177,13 @@ class FeedbackExpert:
         opening = float(self.scratch.qpos[7] + self.scratch.qpos[8])
         if name is None:
             return Command(np.zeros(ARM), 1.0 if opening > CLOSED else -1.0, "idle")
-        plan = self._plan(name, style)
-        _, nominal = PREGRASP_TABLE[name]
-        q_pre = self.kin.solve(nominal, *plan.pregrasp, posture=nominal, iters=40, tol=1e-6)
+        canonical = self._canonical(name, style)
         pos, rot = self.kin.fk(q)
         closing_speed = abs(float(self.scratch.qvel[7] + self.scratch.qvel[8]))
         state = _Gripper(q, pos, rot, opening, closing_speed)
         if name == "kettle":
-            return self._kettle(plan, q_pre, state, style)
-        return self._joint_task(name, plan, q_pre, state, style)
+            return self._kettle(canonical, state, style)
+        return self._joint_task(name, canonical.plan, canonical.q_pre, state, style)
 
     def action(self, obs: np.ndarray, name: str | None, style: FeedbackStyle,
                rng: np.random.Generator | None = None) -> tuple[np.ndarray, Command]:
@@ -234,21 +242,19 @@ class FeedbackExpert:
         start = self.kin.fk(goal)[0]  # the pre-grasp pose as reached (joint limits)
         on_line, s_line = _on_line(g.pos, start, grasp_pos)
         if on_line and aligned:
-            length = float(np.linalg.norm(grasp_pos - start))
-            s_next = min(s_line + self._step_length(style) / max(length, 1e-6), 1.0)
-            pos = start + (grasp_pos - start) * s_next
+            pos = _ahead(start, grasp_pos, s_line, self._step_length(style))
             return Command(self._to_pose(g.q, pos, grasp_rot, q_pre, style), grip, "approach")
         return Command(self._to_config(g.q, goal, style), grip, "transit")
 
-    def _kettle(self, plan: Plan, q_pre: np.ndarray, g: _Gripper,
-                style: FeedbackStyle) -> Command:
+    def _kettle(self, canonical: _Canonical, g: _Gripper, style: FeedbackStyle) -> Command:
+        plan, q_pre = canonical.plan, canonical.q_pre
         lines = [seg for seg in plan.segments if seg.pose_at is not None]
         stage, approach, lift, carry, lower = (seg.pose_at for seg in lines[:5])  # type: ignore
         rot = stage(0.0)[1]
         grasp_pos = approach(1.0)[0]
         place_pos = lower(1.0)[0]
         handle = self.scratch.site("kettle_site").xpos.copy()
-        offset = handle - self.canon.site("kettle_site").xpos  # the kettle's displacement
+        offset = handle - canonical.kettle_handle  # the kettle's displacement
         resting = float(self.scratch.qpos[25] - self.initial_qpos[25]) < SETTLED
         placed = resting and np.linalg.norm(offset - (place_pos - grasp_pos)) < 0.03
         if placed:
@@ -277,9 +283,7 @@ class FeedbackExpert:
             for p0, p1 in ((pre_pos, grasp_now), (start, pre_pos)):
                 on_line, s_line = _on_line(g.pos, p0, p1)
                 if on_line:
-                    length = float(np.linalg.norm(p1 - p0))
-                    s_next = min(s_line + self._step_length(style) / max(length, 1e-6), 1.0)
-                    pos = p0 + (p1 - p0) * s_next
+                    pos = _ahead(p0, p1, s_line, self._step_length(style))
                     return Command(self._to_pose(g.q, pos, rot, q_pre, style), 1.0, "approach")
         return Command(self._to_config(g.q, goal, style), 1.0, "transit")
 
@@ -299,9 +303,7 @@ class FeedbackDriver:
 
     def __init__(self, env, subtasks: Sequence[str], rng: np.random.Generator,
                  style: FeedbackStyle):
-        for name in subtasks:
-            if name not in SUBTASKS:
-                raise ValueError(f"unknown Kitchen subtask '{name}'; valid: {', '.join(SUBTASKS)}")
+        check_subtasks(subtasks)
         self.expert = FeedbackExpert(env.model, env.dt, env.initial_qpos)
         self.subtasks = tuple(subtasks)
         self.rng = rng
@@ -337,6 +339,16 @@ class FeedbackDriver:
 
 
 @dataclass(frozen=True)
+class _Canonical:
+    """What a subtask's plan fixes for a style: the plan, its pre-grasp arm configuration and
+    the kettle handle's position in the canonical state."""
+
+    plan: Plan
+    q_pre: np.ndarray
+    kettle_handle: np.ndarray
+
+
+@dataclass(frozen=True)
 class _Gripper:
     q: np.ndarray
     pos: np.ndarray
@@ -361,6 +373,12 @@ def _on_line(pos: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> tuple[bool, flo
     return bool(np.linalg.norm(p0 + d * s - pos) < TUBE), s
 
 
+def _ahead(p0: np.ndarray, p1: np.ndarray, s: float, step: float) -> np.ndarray:
+    """The point `step` (m) further along the segment p0-p1 than its fraction s, at most p1."""
+    length = float(np.linalg.norm(p1 - p0))
+    return p0 + (p1 - p0) * min(s + step / max(length, 1e-6), 1.0)
+
+
 def _along(pos: np.ndarray, points: Sequence[np.ndarray], step: float,
            names: Sequence[str]) -> tuple[np.ndarray, str]:
     """The point `step` further along the polyline from pos's projection onto its nearest
@@ -373,10 +391,9 @@ def _along(pos: np.ndarray, points: Sequence[np.ndarray], step: float,
             best, best_dist = i, dist
     p0, p1 = points[best], points[best + 1]
     _, s = _on_line(pos, p0, p1)
-    length = float(np.linalg.norm(p1 - p0))
-    left = (1.0 - s) * length
+    left = (1.0 - s) * float(np.linalg.norm(p1 - p0))
     if step <= left or best == len(points) - 2:
-        return p0 + (p1 - p0) * min(1.0, s + step / max(length, 1e-6)), names[best]
+        return _ahead(p0, p1, s, step), names[best]
     p2 = points[best + 2]
     extra = min(step - left, float(np.linalg.norm(p2 - p1)))
     return p1 + (p2 - p1) / max(float(np.linalg.norm(p2 - p1)), 1e-6) * extra, names[best + 1]
