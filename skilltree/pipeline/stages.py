@@ -19,6 +19,7 @@ from rich.console import Console
 from skilltree import protocol
 from skilltree.collect import collect
 from skilltree.config import Config
+from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.distill import PAPER_DCD, DistilledTree, FittedTree, fit_depth_sweep, fit_trees
 from skilltree.envs.factory import RENDERED_FAMILIES, load_play_data, make_env
@@ -63,7 +64,7 @@ from skilltree.pipeline.artifacts import (
 )
 from skilltree.pipeline.artifacts import distilled as distilled_trees
 from skilltree.pipeline.rollouts import rollout_high_level
-from skilltree.pretrain import closed_loop_check, pretrain
+from skilltree.pretrain import closed_loop_check, pretrain, seeded_starts
 from skilltree.report import write_report
 from skilltree.rl.rollout import Selector, tree_selector
 from skilltree.rl.sac import train
@@ -99,42 +100,61 @@ def run_collect(cfg: Config) -> dict[str, Any]:
 
 def run_pretrain(cfg: Config) -> dict[str, Any]:
     """Stage 1, then the closed-loop check on held-out demonstrations; or, when another run
-    finished the same Stage 1 (`find_reusable_skills`), a copy of its skills and report."""
+    finished the same Stage 1 (`find_reusable_skills`), a copy of its skills and report, the
+    check made again if this copy of the data restarts a different number of demonstrations
+    exactly (the Stage-1 fingerprint does not see reset seeds: they do not change the skills)."""
     started = time.perf_counter()
     run_dir = prepare(cfg)
     require(cfg, run_dir, "collect", "pretrain")
+    data = load_play_data(cfg.preset, cfg.dataset_ref())
+    pcfg = replace(cfg.pretrain, seed=cfg.seed)
+    _, held_out = split_by_trajectory(data.episodes, pcfg.val_fraction, pcfg.seed)
     source = find_reusable_skills(cfg)
     if source is not None:
         copy_skills(source, run_dir)
         console.print(f"pretrain: reused the skills of {source.path} (same dataset, seed and "
                       "Stage-1 settings)")
+        report = read_json(run_dir.file("pretrain.json"))
+        copied = report["closed_loop"]
+        seeded = seeded_starts(held_out, pcfg.horizon)
+        if copied.get("seeded_starts", copied.get("exact_starts", 0)) != seeded:
+            console.print(f"pretrain: {seeded} held-out demonstrations record reset seeds here, "
+                          f"{copied.get('exact_starts', 0)} restarted exactly in the copied "
+                          "report: closed-loop check made again")
+            report["closed_loop"] = _closed_loop(cfg, skill_model(run_dir), held_out,
+                                                 data.subtask_names)
+            report["closed_loop_remade"] = True
+            write_json(run_dir.file("pretrain.json"), report)
         finish(cfg, run_dir, "pretrain", started, reused_from=str(source.path))
-        return read_json(run_dir.file("pretrain.json"))
-    data = load_play_data(cfg.preset, cfg.dataset_ref())
-    pcfg = replace(cfg.pretrain, seed=cfg.seed)
+        return report
     summary = pretrain(pcfg, data.episodes, data.feature_names, run_dir, resume=cfg.resume,
                        progress=cfg.progress)
-    model = skill_model(run_dir)
-    _, held_out = split_by_trajectory(data.episodes, pcfg.val_fraction, pcfg.seed)
+    closed = _closed_loop(cfg, skill_model(run_dir), held_out, data.subtask_names)
+    used = summary.get("codes_used")
+    console.print(f"pretrain: codes used {'?' if used is None else int(used)}/{pcfg.num_skills}")
+    report = {"dataset_id": data.dataset_id, "summary": summary, "closed_loop": closed}
+    write_json(run_dir.file("pretrain.json"), report)
+    finish(cfg, run_dir, "pretrain", started)
+    return report
+
+
+def _closed_loop(cfg: Config, model: SkillModel, held_out: list[Episode],
+                 subtask_names: list[str] | None) -> dict[str, Any]:
+    """`closed_loop_check` of `model` on the held-out demonstrations in the preset's play env."""
     closed = closed_loop_check(
         model, held_out,
         env_factory=lambda n, steps: make_env(cfg.preset, n, cfg.seed, play=True,
                                               max_episode_steps=steps,
                                               workers=cfg.evaluate.env_workers),
         # Data without expert labels (e.g. D4RL/kitchen/mixed-v2): name the env's subtasks.
-        subtask_names=data.subtask_names or FAMILY_SUBTASKS[cfg.preset.family],
+        subtask_names=subtask_names or FAMILY_SUBTASKS[cfg.preset.family],
     )
-    used = summary.get("codes_used")
-    console.print(f"pretrain: codes used {'?' if used is None else int(used)}/{pcfg.num_skills}, "
-                  "closed-loop reproduction "
+    console.print("pretrain: closed-loop reproduction "
                   + percent(closed["reproduction_rate"],
                             "the held-out demonstrations complete no subtask")
                   + f" ({closed['reproduced_completions']} of {closed['demo_completions']} "
-                  "subtask completions)")
-    report = {"dataset_id": data.dataset_id, "summary": summary, "closed_loop": closed}
-    write_json(run_dir.file("pretrain.json"), report)
-    finish(cfg, run_dir, "pretrain", started)
-    return report
+                  f"subtask completions, {closed['exact_starts']} exact restarts)")
+    return closed
 
 
 def run_train(cfg: Config) -> dict[str, Any]:

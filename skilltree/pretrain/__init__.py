@@ -8,7 +8,7 @@ executed by the decoder in the environment, redo what the demonstrations did (`c
 """
 
 from skilltree.config.pretrain import PretrainConfig
-from skilltree.pretrain.closed_loop import closed_loop_check, closed_loop_replay
+from skilltree.pretrain.closed_loop import closed_loop_check, closed_loop_replay, seeded_starts
 from skilltree.pretrain.evaluation import evaluate_windows
 from skilltree.pretrain.loop import (
     FINAL_MODEL_NAME,
@@ -30,5 +30,6 @@ __all__ = [
     "learning_rate",
     "pretrain",
     "refit_prior",
+    "seeded_starts",
     "window_labels",
 ]

@@ -49,6 +49,16 @@ demonstrations `rows` (a slice into the list given to `closed_loop_replay`), fro
 current observations."""
 
 
+def _checked_demos(episodes: Sequence[Episode], horizon: int) -> list[Episode]:
+    return [ep for ep in episodes if ep.length >= horizon]
+
+
+def seeded_starts(episodes: Sequence[Episode], horizon: int) -> int:
+    """How many of the demonstrations `closed_loop_check` replays record a reset seed (so can
+    be restarted exactly): a report made from a copy of the data with another count is stale."""
+    return sum(ep.reset_seed is not None for ep in _checked_demos(episodes, horizon))
+
+
 @torch.no_grad()
 def closed_loop_check(
     skill_model: SkillModel,
@@ -69,7 +79,7 @@ def closed_loop_check(
     `info["subtask_done"]` (N, S); default: MiniKitchen in play mode.
     """
     h = skill_model.config.horizon
-    demos = [ep for ep in episodes if ep.length >= h]
+    demos = _checked_demos(episodes, h)
     if not demos:
         raise DatasetError(f"closed_loop_check: no episode with at least h={h} actions")
     n = len(demos)
@@ -102,6 +112,7 @@ def closed_loop_check(
         report = closed_loop_replay(demos, skills, env_factory, subtask_names)
     finally:
         skill_model.train(was_training)
+    report["seeded_starts"] = seeded_starts(demos, h)
     return report | {"skills_used": int(torch.unique(seg_idx).numel())}
 
 

@@ -2,7 +2,9 @@
 
 import json
 import shutil
+from pathlib import Path
 
+import h5py
 import pytest
 
 from skilltree.cli import main
@@ -131,11 +133,45 @@ def test_a_custom_task_reuses_the_skills_of_another_task(tiny_datasets):
     assert not any(line.startswith("pretrain,") for line in metrics)
     same = (run / "checkpoints/skill_model.safetensors").read_bytes()
     assert same == (first / "checkpoints/skill_model.safetensors").read_bytes()
+    report = json.loads((run / "pretrain.json").read_text())
+    assert report == json.loads((first / "pretrain.json").read_text())  # copied as it was
+    assert "closed_loop_remade" not in report
     results = json.loads((run / "results.json").read_text())
     assert results["tasks"] == ["kettle", "light switch", "slide cabinet"]
     assert results["env"] == "MiniKitchen-v0"
     assert all(set(row["success"]) == set(results["tasks"]) for row in results["rows"]
                if "unavailable" not in row)
+
+
+def test_reused_skills_get_a_new_closed_loop_check_on_a_copy_of_the_data_with_reset_seeds(
+        tiny_datasets, tmp_path, monkeypatch):
+    """The same episodes, now recording reset seeds: the skills are copied (reset seeds do not
+    change Stage 1), the copied closed-loop report is not (it restarted none exactly)."""
+    root, _, first = tiny_datasets
+    seeded = tmp_path / "seeded"
+    shutil.copytree(root / "datasets", seeded)
+    (data_file,) = seeded.rglob("main_data.hdf5")
+    with h5py.File(data_file, "r+") as f:
+        for i, name in enumerate(sorted(k for k in f if k.startswith("episode_"))):
+            f[name].attrs["seed"] = 1000 + i
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(seeded))
+    args = ["--budget", "tiny", "--tasks", "kettle,microwave", "--runs-root",
+            str(root / "runs"), "--no-progress"]
+    for stage in ("collect", "pretrain"):
+        assert main([stage, *args]) == 0, stage
+    run = root / "runs" / "minikitchen-kettle+microwave-seed0-tiny"
+    source = Path(json.loads((run / "pretrain.done.json").read_text())["reused_from"])
+    assert source.parent == first.parent  # the tiny run or another task's copy of it
+    same = (run / "checkpoints/skill_model.safetensors").read_bytes()
+    assert same == (first / "checkpoints/skill_model.safetensors").read_bytes()
+    old = json.loads((source / "pretrain.json").read_text())
+    new = json.loads((run / "pretrain.json").read_text())
+    assert new["closed_loop_remade"] is True and "closed_loop_remade" not in old
+    assert old["closed_loop"]["seeded_starts"] == 0
+    assert new["closed_loop"]["seeded_starts"] == new["closed_loop"]["episodes"] > 0
+    assert new["summary"] == old["summary"]
+    assert RunDir(run).is_done("pretrain", build_config(
+        "minikitchen-mkbl", "tiny").stage_fingerprint("pretrain"))  # marker covers the new file
 
 
 def test_an_unknown_task_name_is_refused_before_any_work(tmp_path, capsys):
