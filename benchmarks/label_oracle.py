@@ -5,7 +5,8 @@ Office-like).
     python benchmarks/label_oracle.py [--env kitchen-mkbl|calvin|office] --episodes 660
         --held-out 90 --seed 0 --out DIR [--demonstrator plan|feedback] [--train-episodes N]
         [--demos N] [--steps N]
-        [--batch-size N] [--lr LR] [--label-every H] [--policies label no_label]
+        [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress]
+        [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
 same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -16,7 +17,10 @@ given (observation, one-hot of the expert's label at that step, idle included), 
 observation alone. Both are then scored by Stage 1's closed-loop protocol
 (`skilltree.pretrain.closed_loop_replay`) on the held-out demonstrations, the labelled policy told
 the demonstration's label at each step (or, with --label-every h, the majority label of each
-h-step segment, as a code is chosen per segment). A code that carried the subtask should
+h-step segment, as a code is chosen per segment; or, with --label-timing progress, the subtasks the
+demonstration completed, in its order, each until the policy itself completes it, so that a
+policy slower than the demonstration is not told the next subtask before it finished the current
+one). A code that carried the subtask should
 approach the labelled policy. Writes DIR/label_oracle.json (sizes, phase wall times, held-out
 action R^2, the closed-loop reports) and prints a summary.
 """
@@ -119,6 +123,63 @@ def window_labels(labels: np.ndarray, every: int) -> np.ndarray:
     return out
 
 
+def completed_pursuits(ep: Episode) -> list[int]:
+    """The subtasks a demonstration completed, in the order it pursued them: each run of one
+    label whose recorded completion event comes inside the run (or right after its last step);
+    idle runs and failed attempts are dropped."""
+    done = np.asarray(ep.extras["subtask_done"], dtype=bool)  # (T, S): events after each step
+    first = np.where(done.any(0), done.argmax(0), -1)
+    labels, out, start = ep.subtasks, [], 0
+    while start < len(labels):
+        j, end = int(labels[start]), start
+        while end + 1 < len(labels) and labels[end + 1] == j:
+            end += 1
+        if j >= 0 and start <= first[j] <= end + 1 and j not in out:
+            out.append(j)
+        start = end + 1
+    return out
+
+
+class ProgressLabels:
+    """Labels told in the order of each demonstration's completed pursuits, the next one as soon
+    as the policy's own env reports the current one done (after the last: idle), so a policy
+    slower or faster than the demonstration is never told a subtask before or after its turn.
+    `wrap(env)` records the env's completion events for `label(t, rows)`."""
+
+    def __init__(self, demos: Sequence[Episode], num_subtasks: int) -> None:
+        self.order = [completed_pursuits(ep) for ep in demos]
+        self.s = num_subtasks
+        self.turn = np.zeros(len(demos), dtype=np.int64)
+        self.done: np.ndarray | None = None
+
+    def wrap(self, env: Any) -> Any:
+        labels = self
+
+        class Recording:
+            def __getattr__(self, name: str) -> Any:
+                return getattr(env, name)
+
+            def step(self, actions: np.ndarray) -> Any:
+                out = env.step(actions)
+                labels.done = np.asarray(out[4]["subtask_done"], dtype=bool)
+                return out
+
+        self.done = None
+        return Recording()
+
+    def label(self, t: int, rows: slice) -> np.ndarray:
+        out = np.zeros((rows.stop - rows.start, self.s + 1), dtype=np.float32)
+        for b, i in enumerate(range(rows.start, rows.stop)):
+            if t == 0:
+                self.turn[i] = 0
+            order = self.order[i]
+            while (self.done is not None and self.turn[i] < len(order)
+                   and self.done[b, order[self.turn[i]]]):
+                self.turn[i] += 1
+            out[b, order[self.turn[i]] if self.turn[i] < len(order) else self.s] = 1.0
+        return out
+
+
 def steps_of(episodes: Sequence[Episode], num_subtasks: int
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (s_t, a_t, one-hot label_t) of the episodes."""
@@ -169,6 +230,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--label-every", type=int, default=1,
                         help="in closed loop, tell the labelled policy the majority label of "
                              "each segment of this many steps (default 1: every step's label)")
+    parser.add_argument("--label-timing", choices=["clock", "progress"], default="clock",
+                        help="clock: the demonstration's label at the same step; progress: its "
+                             "completed subtasks in turn, each until the policy completes it "
+                             "(ProgressLabels)")
     parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
                         default=["label", "no_label"], help="which policies to fit and score")
     parser.add_argument("--seed", type=int, default=0)
@@ -205,6 +270,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "bc": {"hidden": args.hidden, "layers": args.layers, "steps": args.steps,
                "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed},
         "label_every": args.label_every,
+        "label_timing": args.label_timing,
         "action_r2": {}, "train_loss_per_1000": {}, "closed_loop": {},
     }
     with torch_threads(1):
@@ -224,17 +290,23 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                                 (0, lengths.max() - ep.length), mode="edge"), s)
                            for ep in demos])
 
+        progress = ProgressLabels(demos, s) if args.label_timing == "progress" else None
+
         def act_with(name: str) -> Any:
             policy = policies[name]
 
+            def told(t: int, rows: slice) -> np.ndarray:
+                return labels[rows, t] if progress is None else progress.label(t, rows)
+
             def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
-                extra = torch.from_numpy(labels[rows, t]) if name == "label" else None
+                extra = torch.from_numpy(told(t, rows)) if name == "label" else None
                 with torch.no_grad():
                     return policy(np.asarray(obs_now, dtype=np.float32), extra).numpy()
             return run
 
         def factory(n: int, steps: int) -> Any:
-            return make_env(preset, n, args.seed, play=True, max_episode_steps=steps)
+            env = make_env(preset, n, args.seed, play=True, max_episode_steps=steps)
+            return env if progress is None else progress.wrap(env)
 
         for name in policies:
             t0 = time.perf_counter()

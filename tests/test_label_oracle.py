@@ -1,0 +1,79 @@
+"""`benchmarks/label_oracle.py`'s progress-timed labels: a demonstration's completed subtasks in
+turn, each until the policy's own env reports it done."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+from skilltree.data.episode import Episode
+
+_spec = importlib.util.spec_from_file_location(
+    "label_oracle", Path(__file__).resolve().parents[1] / "benchmarks" / "label_oracle.py")
+label_oracle = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(label_oracle)
+
+S = 3  # subtasks; the one-hot's last column is idle
+
+
+def demo(labels: list[int], events: dict[int, int]) -> Episode:
+    """An episode pursuing `labels` step by step, subtask j's completion event after step
+    events[j] (cumulative, as the play env records it)."""
+    t = len(labels)
+    done = np.zeros((t, S), dtype=bool)
+    for j, step in events.items():
+        done[step:, j] = True
+    return Episode(observations=np.zeros((t + 1, 2), np.float32),
+                   actions=np.zeros((t, 1), np.float32), rewards=np.zeros(t, np.float32),
+                   terminations=np.zeros(t, bool), truncations=np.arange(t) == t - 1,
+                   subtasks=np.asarray(labels), extras={"subtask_done": done})
+
+
+def test_completed_pursuits_drop_idle_failed_attempts_and_completions_outside_their_run():
+    # subtask 2 tried and failed, idle, subtask 0 done at the end of its run, subtask 1 done
+    # one step after its run ended (the label switched as the event came).
+    ep = demo([2, 2, -1, 0, 0, 0, 1, 1, -1], events={0: 5, 1: 8})
+    assert label_oracle.completed_pursuits(ep) == [0, 1]
+    # done by accident while pursuing another subtask: not a pursuit of its own
+    assert label_oracle.completed_pursuits(demo([0, 0, 0, 1, 1], events={2: 1, 1: 4})) == [1]
+
+
+class ScriptedEnv:
+    """Reports subtask j done from the step given in `when[row][j]` on (the policy's own pace)."""
+
+    def __init__(self, when: list[dict[int, int]]) -> None:
+        self.when, self.t = when, 0
+        self.extra_attribute = "passed through"
+
+    def step(self, actions):
+        done = np.array([[row.get(j, 10**9) <= self.t for j in range(S)] for row in self.when])
+        self.t += 1
+        return None, None, None, None, {"subtask_done": done}
+
+
+def told(labels, env, steps: int, rows: slice) -> list[int]:
+    """The label index told at each step (S = idle), stepping `env` after each."""
+    out = []
+    for t in range(steps):
+        one_hot = labels.label(t, rows)
+        assert one_hot.sum(1).tolist() == [1.0] * (rows.stop - rows.start)
+        out.append(one_hot.argmax(1).tolist())
+        env.step(None)
+    return out
+
+
+def test_progress_labels_follow_the_policys_completions_not_the_demonstrations_clock():
+    demos = [demo([0, 0, 1, 1], events={0: 1, 1: 3}), demo([1, 1, 2, 2], events={1: 1, 2: 3})]
+    labels = label_oracle.ProgressLabels(demos, S)
+    # The policy is slower than demo 0 (subtask 0 done only after step 3) and does demo 1's
+    # second subtask first, by accident, then its first.
+    env = labels.wrap(ScriptedEnv([{0: 3, 1: 5}, {2: 0, 1: 2}]))
+    assert env.extra_attribute == "passed through"
+    got = told(labels, env, 7, slice(0, 2))
+    assert [g[0] for g in got] == [0, 0, 0, 0, 1, 1, S]  # 0 until done after step 3, then 1
+    assert [g[1] for g in got] == [1, 1, 1, S, S, S, S]  # 2 already done when 1 is
+    # A new batch starts each row's order again.
+    env = labels.wrap(ScriptedEnv([{}]))
+    assert told(labels, env, 2, slice(1, 2)) == [[1], [1]]
