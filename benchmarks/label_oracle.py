@@ -5,7 +5,7 @@ Office-like).
     python benchmarks/label_oracle.py [--env kitchen-mkbl|calvin|office] --episodes 660
         --held-out 90 --seed 0 --out DIR [--demonstrator plan|feedback] [--train-episodes N]
         [--demos N] [--steps N]
-        [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress]
+        [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
         [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
@@ -17,12 +17,11 @@ given (observation, one-hot of the expert's label at that step, idle included), 
 observation alone. Both are then scored by Stage 1's closed-loop protocol
 (`skilltree.pretrain.closed_loop_replay`) on the held-out demonstrations, the labelled policy told
 the demonstration's label at each step (or, with --label-every h, the majority label of each
-h-step segment, as a code is chosen per segment; or, with --label-timing progress, the subtasks the
-demonstration completed, in its order, each until the policy itself completes it, so that a
-policy slower than the demonstration is not told the next subtask before it finished the current
-one). A code that carried the subtask should
-approach the labelled policy. Writes DIR/label_oracle.json (sizes, phase wall times, held-out
-action R^2, the closed-loop reports) and prints a summary.
+h-step segment, as a code is chosen per segment; or, with --label-timing progress|synced, labels
+timed by the policy's own completions, so that a policy slower than the demonstration is not told
+the next subtask before it has finished the current one: `EventLabels`). A code that carried
+the subtask should approach the labelled policy. Writes DIR/label_oracle.json (sizes, phase wall
+times, held-out action R^2, the closed-loop reports) and prints a summary.
 """
 
 from __future__ import annotations
@@ -140,16 +139,33 @@ def completed_pursuits(ep: Episode) -> list[int]:
     return out
 
 
-class ProgressLabels:
-    """Labels told in the order of each demonstration's completed pursuits, the next one as soon
-    as the policy's own env reports the current one done (after the last: idle), so a policy
-    slower or faster than the demonstration is never told a subtask before or after its turn.
-    `wrap(env)` records the env's completion events for `label(t, rows)`."""
+def completion_events(ep: Episode, order: list[int]) -> list[int]:
+    """The step after which the demonstration completed each subtask of `order`."""
+    done = np.asarray(ep.extras["subtask_done"], dtype=bool)
+    return [int(done[:, j].argmax()) for j in order]
 
-    def __init__(self, demos: Sequence[Episode], num_subtasks: int) -> None:
+
+class EventLabels:
+    """Labels timed by the policy's own completions (`wrap(env)` records the env's completion
+    events for `label(t, rows)`), so a policy slower or faster than the demonstration is never
+    told a subtask before or after its turn.
+
+    - ``progress``: the demonstration's completed subtasks in its order, each from the step
+      after the policy completed the previous one (idle after the last); the demonstration's
+      idle steps and the rest of each pursuit after its event are left out.
+    - ``synced``: the demonstration's own label sequence on its own clock, held at each
+      completed subtask's event while the policy has not completed it and moved on to the
+      step after the event as soon as it has, so the rest of the pursuit and the idle steps
+      are told as in the demonstration.
+    """
+
+    def __init__(self, demos: Sequence[Episode], num_subtasks: int, mode: str) -> None:
+        self.mode, self.s = mode, num_subtasks
         self.order = [completed_pursuits(ep) for ep in demos]
-        self.s = num_subtasks
+        self.events = [completion_events(ep, o) for ep, o in zip(demos, self.order, strict=True)]
+        self.labels = [np.asarray(ep.subtasks) for ep in demos]
         self.turn = np.zeros(len(demos), dtype=np.int64)
+        self.clock = np.zeros(len(demos), dtype=np.int64)
         self.done: np.ndarray | None = None
 
     def wrap(self, env: Any) -> Any:
@@ -171,12 +187,19 @@ class ProgressLabels:
         out = np.zeros((rows.stop - rows.start, self.s + 1), dtype=np.float32)
         for b, i in enumerate(range(rows.start, rows.stop)):
             if t == 0:
-                self.turn[i] = 0
-            order = self.order[i]
+                self.turn[i] = self.clock[i] = 0
+            order, events = self.order[i], self.events[i]
             while (self.done is not None and self.turn[i] < len(order)
                    and self.done[b, order[self.turn[i]]]):
+                self.clock[i] = max(self.clock[i], events[self.turn[i]] + 1)
                 self.turn[i] += 1
-            out[b, order[self.turn[i]] if self.turn[i] < len(order) else self.s] = 1.0
+            if self.mode == "progress":
+                told = order[self.turn[i]] if self.turn[i] < len(order) else -1
+            else:
+                told = int(self.labels[i][min(self.clock[i], len(self.labels[i]) - 1)])
+                held = self.turn[i] < len(order) and self.clock[i] >= events[self.turn[i]]
+                self.clock[i] += 0 if held else 1
+            out[b, told if told >= 0 else self.s] = 1.0
         return out
 
 
@@ -230,10 +253,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--label-every", type=int, default=1,
                         help="in closed loop, tell the labelled policy the majority label of "
                              "each segment of this many steps (default 1: every step's label)")
-    parser.add_argument("--label-timing", choices=["clock", "progress"], default="clock",
-                        help="clock: the demonstration's label at the same step; progress: its "
-                             "completed subtasks in turn, each until the policy completes it "
-                             "(ProgressLabels)")
+    parser.add_argument("--label-timing", choices=["clock", "progress", "synced"],
+                        default="clock",
+                        help="clock: the demonstration's label at the same step; progress, "
+                             "synced: timed by the policy's own completions (EventLabels)")
     parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
                         default=["label", "no_label"], help="which policies to fit and score")
     parser.add_argument("--seed", type=int, default=0)
@@ -290,7 +313,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                                 (0, lengths.max() - ep.length), mode="edge"), s)
                            for ep in demos])
 
-        progress = ProgressLabels(demos, s) if args.label_timing == "progress" else None
+        progress = (None if args.label_timing == "clock"
+                    else EventLabels(demos, s, args.label_timing))
 
         def act_with(name: str) -> Any:
             policy = policies[name]

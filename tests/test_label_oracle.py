@@ -1,5 +1,6 @@
-"""`benchmarks/label_oracle.py`'s progress-timed labels: a demonstration's completed subtasks in
-turn, each until the policy's own env reports it done."""
+"""`benchmarks/label_oracle.py`'s labels timed by the policy's own completions: a
+demonstration's completed subtasks in turn (`progress`), or its own labels on its clock held at
+each completion event until the policy's env reports that subtask done (`synced`)."""
 
 from __future__ import annotations
 
@@ -66,7 +67,7 @@ def told(labels, env, steps: int, rows: slice) -> list[int]:
 
 def test_progress_labels_follow_the_policys_completions_not_the_demonstrations_clock():
     demos = [demo([0, 0, 1, 1], events={0: 1, 1: 3}), demo([1, 1, 2, 2], events={1: 1, 2: 3})]
-    labels = label_oracle.ProgressLabels(demos, S)
+    labels = label_oracle.EventLabels(demos, S, "progress")
     # The policy is slower than demo 0 (subtask 0 done only after step 3) and does demo 1's
     # second subtask first, by accident, then its first.
     env = labels.wrap(ScriptedEnv([{0: 3, 1: 5}, {2: 0, 1: 2}]))
@@ -77,3 +78,21 @@ def test_progress_labels_follow_the_policys_completions_not_the_demonstrations_c
     # A new batch starts each row's order again.
     env = labels.wrap(ScriptedEnv([{}]))
     assert told(labels, env, 2, slice(1, 2)) == [[1], [1]]
+
+
+def test_synced_labels_hold_the_demonstrations_clock_until_the_policy_completes_its_subtask():
+    # idle 1 step, subtask 0 (event after step 2, then 1 more step of it), idle 2, subtask 1
+    # (event after step 7), idle.
+    ep = demo([-1, 0, 0, 0, -1, -1, 1, 1, -1], events={0: 2, 1: 7})
+    labels = label_oracle.EventLabels([ep], S, "synced")
+    # Slow on both: subtask 0 done after step 4 (the demonstration: 2), subtask 1 after step 9.
+    env = labels.wrap(ScriptedEnv([{0: 4, 1: 9}]))
+    got = [g[0] for g in told(labels, env, 11, slice(0, 1))]
+    i = S  # idle
+    # clock 0 1 2 | held at 2 (t = 3, 4) | 3 4 5 6 7 | held at 7 (t = 9) | past 7: 8 (idle)
+    assert got == [i, 0, 0, 0, 0, 0, i, i, 1, 1, i]
+    # Fast on both: subtask 0 done after step 1, so the clock jumps from 2 to 3 (the rest of the
+    # pursuit, then idle); subtask 1 done after step 5, the step it was first told: to 8.
+    env = labels.wrap(ScriptedEnv([{0: 1, 1: 5}]))
+    got = [g[0] for g in told(labels, env, 8, slice(0, 1))]
+    assert got == [i, 0, 0, i, i, 1, i, i]
