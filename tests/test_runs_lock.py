@@ -122,3 +122,30 @@ def test_a_sweep_cell_held_by_another_process_fails_without_touching_its_folder(
     assert outcome.error.startswith("RunLockedError") and f"pid {proc.pid}" in outcome.error
     assert files() == before  # no marker written into the holder's folder
     assert not (run / FAILED_MARKER).exists()
+
+
+def test_a_sweep_cell_another_process_finished_since_planning_is_skipped_as_it_left_it(tmp_path):
+    """Two sweeps planned the same cell; the first finished it: the second reports it already
+    finished and rewrites nothing (its marker keeps the first run's seconds and commit)."""
+    from skilltree.config import build_config
+    from skilltree.sweep.plan import DONE_STAGE, Cell
+    from skilltree.sweep.worker import execute_cell
+
+    cfg = replace(build_config("minikitchen"), runs_root=tmp_path, run_name="cell")
+    ran: list = []
+
+    def run(c):
+        ran.append(c)
+        (c.run_dir_path / "results.json").write_text("{}")
+
+    cell = Cell("minikitchen-mkbl", "skilltree", 0, cfg, run, "fp")
+    first = execute_cell(cell)
+    assert first.status == "done" and len(ran) == 1
+    marker = cell.run_dir / f"{DONE_STAGE}.done.json"
+    written = json.loads(marker.read_text()) | {"seconds": 1234.5, "commit": "a" * 40}
+    marker.write_text(json.dumps(written))  # as the first process left it after a long run
+    again = execute_cell(cell)
+    assert again.status == "skipped" and again.seconds == 1234.5 and len(ran) == 1
+    assert json.loads(marker.read_text()) == written
+    other = replace(cell, fingerprint="another configuration")
+    assert execute_cell(other).status == "done" and len(ran) == 2  # not the same cell: run

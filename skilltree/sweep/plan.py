@@ -13,6 +13,7 @@ from skilltree.config.run import validate_config
 from skilltree.envs.factory import check_feature_options
 from skilltree.errors import SkillTreeError
 from skilltree.fingerprint import fingerprint, fingerprint_fields
+from skilltree.io import read_json
 from skilltree.runs import RunDir
 from skilltree.sweep.config import SweepConfig
 from skilltree.sweep.methods import METHODS, MethodSpec
@@ -205,3 +206,10 @@ def is_cell_done(cell: Cell) -> bool:
     """Finished under this exact configuration, with its results on disk."""
     run_dir = RunDir(cell.run_dir)
     return run_dir.is_done(DONE_STAGE, cell.fingerprint) and run_dir.file("results.json").exists()
+
+
+def skipped_outcome(cell: Cell) -> CellOutcome:
+    """A finished cell's outcome as its done marker records it (its seconds)."""
+    info = read_json(RunDir(cell.run_dir).done_marker(DONE_STAGE))
+    return CellOutcome(cell.env, cell.method, cell.seed, "skipped",
+                       float(info.get("seconds", 0.0)), str(cell.run_dir))

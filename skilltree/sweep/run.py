@@ -10,27 +10,21 @@ from typing import Any
 
 from rich.console import Console
 
-from skilltree.io import read_json, write_json
+from skilltree.io import write_json
 from skilltree.progress import progress_bar
 from skilltree.runs import RunDir
 from skilltree.sweep.backends import OnDone, run_local, run_ray
 from skilltree.sweep.config import SweepConfig
 from skilltree.sweep.methods import METHODS, MethodSpec
 from skilltree.sweep.plan import (
-    DONE_STAGE,
     FAILED_MARKER,
     Cell,
     CellOutcome,
     is_cell_done,
     plan_cells,
+    skipped_outcome,
 )
 from skilltree.sweep.report import write_report
-
-
-def _skipped_outcome(cell: Cell) -> CellOutcome:
-    info = read_json(RunDir(cell.run_dir).done_marker(DONE_STAGE))
-    return CellOutcome(cell.env, cell.method, cell.seed, "skipped",
-                       float(info.get("seconds", 0.0)), str(cell.run_dir))
 
 
 def _prepare_inputs(cells: Sequence[Cell], methods: Mapping[str, MethodSpec],
@@ -84,7 +78,7 @@ def run_sweeps(sweeps: Sequence[SweepConfig], methods: Mapping[str, MethodSpec] 
         for cell in cells:
             owner[cell.run_dir] = i
             if is_cell_done(cell):
-                outcomes[i][cell.key] = _skipped_outcome(cell)
+                outcomes[i][cell.key] = skipped_outcome(cell)
             elif not sweep.aggregate_only:
                 todo.append(cell)
     if todo:

@@ -20,6 +20,8 @@ from skilltree.sweep.plan import (
     FAILED_MARKER,
     Cell,
     CellOutcome,
+    is_cell_done,
+    skipped_outcome,
 )
 from skilltree.sweep.table_json import git_commit, machine_spec
 
@@ -30,14 +32,31 @@ def init_worker() -> None:
     torch.set_num_threads(1)
 
 
+_COMMIT: str | None = None
+
+
+def process_commit() -> str:
+    """The commit of the checkout when this process first asked, i.e. before its first cell: the
+    code a long-lived process runs, whatever lands while it runs."""
+    global _COMMIT
+    if _COMMIT is None:
+        _COMMIT = git_commit()
+    return _COMMIT
+
+
 def execute_cell(cell: Cell) -> CellOutcome:
-    """Run one cell, logging its console output to sweep.log; never raises for a cell's error."""
+    """Run one cell, logging its console output to sweep.log; never raises for a cell's error.
+    A cell that another process finished since the sweep was planned is reported as already
+    finished, its marker (time, commit) left as that process wrote it."""
     init_worker()
+    commit = process_commit()
     try:
         run_dir = RunDir(cell.run_dir).create()
     except RunLockedError as exc:  # another process runs this cell: leave its folder alone
         return CellOutcome(cell.env, cell.method, cell.seed, "failed", 0.0, str(cell.run_dir),
                            f"RunLockedError: {exc}".splitlines()[0])
+    if is_cell_done(cell):
+        return skipped_outcome(cell)
     run_dir.done_marker(DONE_STAGE).unlink(missing_ok=True)
     run_dir.file(FAILED_MARKER).unlink(missing_ok=True)
     # Resume checkpoints only if the interrupted attempt ran this same configuration; after a
@@ -66,7 +85,7 @@ def execute_cell(cell: Cell) -> CellOutcome:
         return CellOutcome(cell.env, cell.method, cell.seed, "failed", seconds,
                            str(cell.run_dir), error)
     seconds = time.perf_counter() - started
-    run_dir.mark_done(DONE_STAGE, cell.fingerprint, seconds=seconds, commit=git_commit(),
+    run_dir.mark_done(DONE_STAGE, cell.fingerprint, seconds=seconds, commit=commit,
                       machine=machine_spec(), **ident)
     return CellOutcome(cell.env, cell.method, cell.seed, "done", seconds, str(cell.run_dir))
 
