@@ -122,12 +122,18 @@ def window_labels(labels: np.ndarray, every: int) -> np.ndarray:
     return out
 
 
+def first_events(ep: Episode) -> np.ndarray:
+    """(S,) the step after which the demonstration first completed each subtask, -1 if never
+    (`extras["subtask_done"]` holds the events after each step)."""
+    done = np.asarray(ep.extras["subtask_done"], dtype=bool)
+    return np.where(done.any(0), done.argmax(0), -1)
+
+
 def completed_pursuits(ep: Episode) -> list[int]:
     """The subtasks a demonstration completed, in the order it pursued them: each run of one
     label whose recorded completion event comes inside the run (or right after its last step);
     idle runs and failed attempts are dropped."""
-    done = np.asarray(ep.extras["subtask_done"], dtype=bool)  # (T, S): events after each step
-    first = np.where(done.any(0), done.argmax(0), -1)
+    first = first_events(ep)
     labels, out, start = ep.subtasks, [], 0
     while start < len(labels):
         j, end = int(labels[start]), start
@@ -137,12 +143,6 @@ def completed_pursuits(ep: Episode) -> list[int]:
             out.append(j)
         start = end + 1
     return out
-
-
-def completion_events(ep: Episode, order: list[int]) -> list[int]:
-    """The step after which the demonstration completed each subtask of `order`."""
-    done = np.asarray(ep.extras["subtask_done"], dtype=bool)
-    return [int(done[:, j].argmax()) for j in order]
 
 
 class EventLabels:
@@ -162,7 +162,8 @@ class EventLabels:
     def __init__(self, demos: Sequence[Episode], num_subtasks: int, mode: str) -> None:
         self.mode, self.s = mode, num_subtasks
         self.order = [completed_pursuits(ep) for ep in demos]
-        self.events = [completion_events(ep, o) for ep, o in zip(demos, self.order, strict=True)]
+        self.events = [first_events(ep)[o].tolist() for ep, o in zip(demos, self.order,
+                                                                   strict=True)]
         self.labels = [np.asarray(ep.subtasks) for ep in demos]
         self.turn = np.zeros(len(demos), dtype=np.int64)
         self.clock = np.zeros(len(demos), dtype=np.int64)
@@ -313,14 +314,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                                 (0, lengths.max() - ep.length), mode="edge"), s)
                            for ep in demos])
 
-        progress = (None if args.label_timing == "clock"
-                    else EventLabels(demos, s, args.label_timing))
+        timed = (None if args.label_timing == "clock"
+                 else EventLabels(demos, s, args.label_timing))
 
         def act_with(name: str) -> Any:
             policy = policies[name]
 
             def told(t: int, rows: slice) -> np.ndarray:
-                return labels[rows, t] if progress is None else progress.label(t, rows)
+                return labels[rows, t] if timed is None else timed.label(t, rows)
 
             def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
                 extra = torch.from_numpy(told(t, rows)) if name == "label" else None
@@ -330,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
         def factory(n: int, steps: int) -> Any:
             env = make_env(preset, n, args.seed, play=True, max_episode_steps=steps)
-            return env if progress is None else progress.wrap(env)
+            return env if timed is None else timed.wrap(env)
 
         for name in policies:
             t0 = time.perf_counter()
