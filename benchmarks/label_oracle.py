@@ -3,7 +3,8 @@ reproduces in closed loop, against the same policy told nothing (Franka Kitchen,
 Office-like).
 
     python benchmarks/label_oracle.py [--env kitchen-mkbl|calvin|office] --episodes 660
-        --held-out 90 --seed 0 --out DIR [--demonstrator plan|feedback] [--train-episodes N]
+        --held-out 90 --seed 0 --out DIR [--demonstrator plan|feedback] [--noise S]
+        [--clean-actions] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
         [--policies label no_label]
@@ -238,6 +239,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--data-seed", type=int, default=0, help="seed of the demonstrator")
     parser.add_argument("--demonstrator", choices=["plan", "feedback"], default="plan",
                         help="Franka Kitchen's demonstrator (collect.demonstrator)")
+    parser.add_argument("--noise", type=float, default=None,
+                        help="the demonstrator's action-noise scale (collect.noise)")
+    parser.add_argument("--clean-actions", action="store_true",
+                        help="Franka Kitchen: labels before the noise (collect.clean_actions)")
     parser.add_argument("--collect-workers", type=int, default=None,
                         help="processes generating the play data if it is missing")
     parser.add_argument("--held-out", type=int, default=90,
@@ -246,6 +251,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         help="fit on only the first N training trajectories (default: all)")
     parser.add_argument("--demos", type=int, default=None,
                         help="score only the first N held-out demonstrations (default: all)")
+    parser.add_argument("--score-dataset", default=None,
+                        help="score the held-out demonstrations of this dataset id instead "
+                             "(same split; e.g. another noise's data for the same chains)")
     parser.add_argument("--steps", type=int, default=20000, help="BC gradient steps")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--lr", type=float, default=1e-3)
@@ -270,6 +278,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     info = collect(CollectConfig(episodes=args.episodes, seed=args.data_seed,
+                                 noise=args.noise, clean_actions=args.clean_actions,
                                  workers=args.collect_workers, demonstrator=args.demonstrator),
                    preset.family, progress=False)
     data = load_play_data(preset, info["dataset_id"])
@@ -277,6 +286,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     fraction = args.held_out / len(data.episodes)
     train, held_out = split_by_trajectory(data.episodes, fraction, args.seed)
     train = train[: args.train_episodes] if args.train_episodes is not None else train
+    if args.score_dataset is not None:
+        scored = load_play_data(preset, args.score_dataset).episodes
+        if len(scored) != len(data.episodes):
+            raise SystemExit(f"--score-dataset {args.score_dataset}: {len(scored)} trajectories, "
+                             f"not the {len(data.episodes)} of {info['dataset_id']}")
+        held_out = split_by_trajectory(scored, fraction, args.seed)[1]
     demos = held_out[: args.demos] if args.demos is not None else held_out
     obs, act, lab = steps_of(train, s)
     v_obs, v_act, v_lab = steps_of(held_out, s)
@@ -285,8 +300,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     result: dict[str, Any] = {
         "env": args.env,
         "demonstrator": args.demonstrator,
+        "noise": args.noise,
+        "clean_actions": args.clean_actions,
         "dataset_id": info["dataset_id"],
         "dataset_generated": not info["skipped"],
+        "score_dataset": args.score_dataset or info["dataset_id"],
         "val_fraction": fraction,
         "sizes": {"play_trajectories": len(data.episodes), "train_trajectories": len(train),
                   "train_steps": int(len(act)), "held_out_trajectories": len(held_out),

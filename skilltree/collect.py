@@ -22,6 +22,7 @@ from skilltree.config.collect import CollectConfig
 from skilltree.data.minari_layout import dataset_root
 from skilltree.data.minari_read import load_dataset
 from skilltree.data.minari_write import write_dataset
+from skilltree.envs.minikitchen import DEFAULT_NOISE as DEFAULT_MINIKITCHEN_NOISE
 from skilltree.envs.minikitchen import generate_play_episodes
 from skilltree.errors import SkillTreeError
 from skilltree.progress import progress_bar
@@ -30,8 +31,15 @@ from skilltree.progress import progress_bar
 def collect(
     config: CollectConfig, family: str, root: Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
-    """Generate and write the play dataset; return its id, path and generation statistics."""
+    """Generate and write the play dataset; return its id, path and generation statistics.
+
+    A complete dataset under the id is reused, unless its recorded generation settings differ
+    from `config`'s (an error: reusing it would train on other data than asked for).
+    """
     dataset_id = config.resolved_dataset_id(family)
+    if config.clean_actions and family != "kitchen":
+        raise SkillTreeError(f"collect.clean_actions is for Franka Kitchen only; {family}'s "
+                             "demonstrator records the actions it executes")
     root = Path(root) if root is not None else dataset_root()
     if not config.overwrite:
         try:
@@ -41,6 +49,7 @@ def collect(
         except SkillTreeError:
             pass  # an unreadable dataset under this id is regenerated
         else:
+            _check_reuse(config, family, dataset_id, ds.path, ds.metadata)
             return {"dataset_id": dataset_id, "path": str(ds.path), "episodes": len(ds.episodes),
                     "steps": ds.num_steps, "skipped": True}
 
@@ -51,6 +60,28 @@ def collect(
     if family in OGBENCH_PLAY:
         return _collect_ogbench(config, family, dataset_id, root, progress)
     raise SkillTreeError(f"no play-data generator for environment family '{family}'")
+
+
+def _check_reuse(config: CollectConfig, family: str, dataset_id: str, path: Path,
+                 metadata: dict[str, Any]) -> None:
+    """Raise if the dataset's recorded generation settings are not `config`'s. Settings a
+    dataset does not record (written before they existed) are at their defaults."""
+    stored = (metadata.get("skilltree") or {}).get("extra") or {}
+    wanted: dict[str, Any] = {"generator_seed": config.seed, "demonstrator": config.demonstrator,
+                              "clean_actions": config.clean_actions}
+    if config.noise is not None:
+        wanted["noise"] = float(config.noise)
+    defaults = {"demonstrator": "plan", "clean_actions": False}
+    for key, value in wanted.items():
+        have = stored.get(key, defaults.get(key, value))
+        if key == "demonstrator" and family != "kitchen":
+            continue
+        if have != value:
+            option = "collect.seed" if key == "generator_seed" else f"collect.{key}"
+            raise SkillTreeError(
+                f"{path}: dataset '{dataset_id}' was generated with {key}={have!r}, not "
+                f"{option}={value!r}; pass --collect.overwrite to regenerate it or "
+                "--collect.dataset-id to write another")
 
 
 def _collect_minikitchen(
@@ -69,7 +100,9 @@ def _collect_minikitchen(
             "random order (never the MKBL or MLSH sequence), by a noisy scripted expert."
         ),
         algorithm_name="skilltree scripted demonstrator",
-        metadata={}, summary_extra={},
+        metadata={"noise": DEFAULT_MINIKITCHEN_NOISE if config.noise is None
+                  else float(config.noise)},
+        summary_extra={},
     )
 
 
@@ -105,7 +138,7 @@ def _collect_kitchen(
     return _generate_and_write(
         lambda cb: generate_kitchen_play_episodes(
             config.episodes, seed=config.seed, progress=cb, workers=workers, noise=noise,
-            demonstrator=config.demonstrator,
+            demonstrator=config.demonstrator, clean_actions=config.clean_actions,
         ),
         config, dataset_id, root, progress,
         progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
@@ -118,7 +151,8 @@ def _collect_kitchen(
         ),
         algorithm_name="skilltree scripted Kitchen experts",
         metadata={"workers": workers, "noise": noise, "max_episode_steps": PLAY_MAX_STEPS,
-                  "obs_layout": "named", "demonstrator": config.demonstrator},
+                  "obs_layout": "named", "demonstrator": config.demonstrator,
+                  "clean_actions": config.clean_actions},
         summary_extra={"workers": workers},
     )
 

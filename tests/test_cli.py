@@ -59,6 +59,24 @@ def test_collect_writes_a_labelled_minari_dataset(tmp_path, monkeypatch):
     assert (ds.path / "data" / "main_data.hdf5").stat().st_mtime_ns == mtime
 
 
+def test_collect_names_a_noise_apart_and_never_reuses_other_settings(tmp_path, monkeypatch,
+                                                                     capsys):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    base = ["collect", "--env", "minikitchen", "--episodes", "2", "--no-progress",
+            "--runs-root", str(tmp_path / "runs")]
+    assert main([*base, "--collect.noise", "0.1"]) == 0
+    noisy = load_dataset("minikitchen/play-2ep-s0-n0p1-v0", root=tmp_path / "datasets")
+    assert noisy.metadata["skilltree"]["extra"]["noise"] == 0.1
+    # An explicit id written with noise 0.1 is refused for noise 0.2, before any work.
+    capsys.readouterr()
+    other = [*base, "--collect.noise", "0.2", "--collect.dataset-id", noisy.dataset_id,
+             "--run-name", "other"]
+    assert main(other) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(noisy.path) in err
+    assert "generated with noise=0.1, not collect.noise=0.2" in err
+
+
 def test_bad_dataset_gives_one_line_error_and_exit_1(tmp_path, monkeypatch):
     root = tmp_path / "datasets"
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))

@@ -24,12 +24,17 @@ class CollectConfig:
     """Franka Kitchen only: `plan` tracks each subtask's plan over time; `feedback` acts on the
     current observation, subtask and per-trajectory style alone. Other families have one
     demonstrator."""
+    clean_actions: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
+    """Franka Kitchen only: record the expert's action before its noise while the noisy one is
+    executed (DART-style labels: the noise widens the states the data visits, each labelled
+    with the expert's correction); the executed actions go to `extras["executed_actions"]`."""
     workers: int | None = field(default=None, metadata=EXECUTION)
     """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
     None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's
     generator is vectorised and ignores it."""
     dataset_id: str | None = None
-    """Minari id to write; default `<family>/play-<episodes>ep-s<seed>[-feedback]-v0`."""
+    """Minari id to write; default `<family>/play-<episodes>ep-s<seed>[-feedback][-n<noise>]
+    [-clean]-v0`, a tag for each setting away from its default (noise 0.1: `-n0p1`)."""
     overwrite: bool = False
     """Regenerate even if a complete dataset with this id exists."""
 
@@ -44,4 +49,6 @@ class CollectConfig:
         if self.dataset_id is not None:
             return self.dataset_id
         tag = "" if self.demonstrator == "plan" else f"-{self.demonstrator}"
+        tag += "" if self.noise is None else "-n" + f"{self.noise:g}".replace(".", "p")
+        tag += "-clean" if self.clean_actions else ""
         return f"{family}/play-{self.episodes}ep-s{self.seed}{tag}-v0"

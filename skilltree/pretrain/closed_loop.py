@@ -153,8 +153,8 @@ def closed_loop_replay(
     seeds = np.array([-1 if ep.reset_seed is None else ep.reset_seed for ep in demos])
     exact = np.zeros(n, dtype=bool)
     padded_actions = np.zeros((n, t_max, demos[0].actions.shape[1]), dtype=np.float32)
-    for i, ep in enumerate(demos):
-        padded_actions[i, : ep.length] = ep.actions
+    for i, ep in enumerate(demos):  # what was executed, where the labels are not that
+        padded_actions[i, : ep.length] = ep.extras.get("executed_actions", ep.actions)
 
     def start(env: Any, rows: slice) -> np.ndarray:
         """Reset the batch to the demonstrations' first states; mark the exact ones."""

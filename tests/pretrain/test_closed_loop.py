@@ -136,3 +136,23 @@ def test_seeded_restarts_only_where_the_env_family_has_them():
     assert not closed_loop._has_seeded_reset(Workers(StartObservationSeeding(lambda r, k: r)))
     assert closed_loop._has_seeded_reset(HiddenDriftEnv(1))
     assert not closed_loop._has_seeded_reset(closed_loop._default_env_factory(1, 5))
+
+
+def test_reference_replays_the_executed_actions_where_the_labels_differ():
+    # DART-style data: the recorded actions (labels) are zeros, the executed ones pushed x
+    # past 3; the reference must replay what was executed to recover the recorded completion.
+    x = np.arange(6, dtype=np.float32)
+    executed = np.ones((5, 1), np.float32)
+    demo = Episode(observations=x[:, None], actions=np.zeros((5, 1), np.float32),
+                   rewards=np.zeros(5, np.float32), terminations=np.zeros(5, bool),
+                   truncations=np.zeros(5, bool),
+                   extras={"subtask_done": (x[1:] > 3)[:, None], "executed_actions": executed})
+    policy = lambda obs, t, rows: np.zeros((rows.stop - rows.start, 1), np.float32)  # noqa: E731
+    report = closed_loop.closed_loop_replay([demo], policy, env_factory=lambda n, s:
+                                            HiddenDriftEnv(n))
+    assert report["recorded_completions"] == 1 and report["reference_recovers"] == 1
+    assert report["demo_completions"] == 1 and report["reproduced_completions"] == 0
+    labels_only = {k: v for k, v in demo.extras.items() if k != "executed_actions"}
+    plain = closed_loop.closed_loop_replay([replace(demo, extras=labels_only)], policy,
+                                           env_factory=lambda n, s: HiddenDriftEnv(n))
+    assert plain["reference_recovers"] == 0 and plain["demo_completions"] == 0

@@ -70,6 +70,8 @@ class KitchenExpert:
         self.servo = ServoFeedForward(self.model, env.dt)
         self.dt = env.dt
         self.q_ref = self.data.qpos[:ARM].copy()
+        self.clean_action = np.zeros(9, dtype=np.float32)
+        """The last `act()`'s action before its noise (what the expert meant to do)."""
         self.grip = 1.0
         self.label = -1
         self.phase = "idle"
@@ -86,6 +88,7 @@ class KitchenExpert:
             self.done, self.label, self.phase = True, -1, "idle"
         v_des = (self.q_ref - q_prev) / self.dt
         action = self.servo.action(self.data, self.env.servo_base, self.q_ref, v_des, self.grip)
+        self.clean_action = np.clip(action, -1.0, 1.0).astype(np.float32)
         if self.style.action_noise > 0:
             action[:ARM] += self.rng.normal(0.0, self.style.action_noise, ARM)
         return np.clip(action, -1.0, 1.0).astype(np.float32)

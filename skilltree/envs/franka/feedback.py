@@ -107,6 +107,8 @@ class FeedbackExpert:
         self.canon = mujoco.MjData(model)
         self.initial_qpos = np.asarray(initial_qpos, dtype=np.float64).copy()
         self._plans: dict[tuple[str, FeedbackStyle], _Canonical] = {}
+        self.clean_action = np.zeros(9, dtype=np.float32)
+        """The last `action()`'s action before its noise (what the expert meant to do)."""
 
     # -- the observation's state ------------------------------------------------------------
     def _load(self, obs: np.ndarray) -> None:
@@ -193,6 +195,7 @@ class FeedbackExpert:
         base = np.asarray(obs, dtype=np.float64)[:9]
         action = self.servo.action(self.scratch, base, q + cmd.velocity * self.dt, cmd.velocity,
                                    cmd.grip)
+        self.clean_action = np.clip(action, -1.0, 1.0).astype(np.float32)
         if rng is not None and style.expert.action_noise > 0:
             action[:ARM] += rng.normal(0.0, style.expert.action_noise, ARM)
         return np.clip(action, -1.0, 1.0).astype(np.float32), cmd
@@ -312,6 +315,11 @@ class FeedbackDriver:
         self._position = 0
         self._pause = self._draw_pause()
         self._spent = 0
+
+    @property
+    def clean_action(self) -> np.ndarray:
+        """The last `act()`'s action before its noise (what the expert meant to do)."""
+        return self.expert.clean_action
 
     def _draw_pause(self) -> int:
         return int(self.rng.integers(0, self.style.expert.max_pause + 1))

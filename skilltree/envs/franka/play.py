@@ -97,12 +97,16 @@ def run_play_episode(
     chain: Sequence[str] | None = None,
     max_steps: int = PLAY_MAX_STEPS,
     demonstrator: str = "plan",
+    clean_actions: bool = False,
 ) -> PlayResult:
     """Generate one play trajectory on the play env (no task, no reward), fully from `seed`.
 
     It ends a random 0-7 idle steps after the expert's last subtask (or at `max_steps`) and is
     marked truncated at its last step. `demonstrator` is one of DEMONSTRATORS (`feedback` reads
-    the named observation layout).
+    the named observation layout). With `clean_actions` the episode's actions are the expert's
+    actions before their noise while the noisy ones are executed (DART-style labels: the noise
+    widens the visited states, each labelled with the expert's correction); the executed
+    actions are then in `extras["executed_actions"]`, so a replay still retraces the episode.
     """
     if demonstrator not in DEMONSTRATORS:
         raise ValueError(f"unknown Kitchen demonstrator '{demonstrator}'; valid: "
@@ -121,6 +125,7 @@ def run_play_episode(
         else:
             expert = KitchenExpert(env, chain, rng, style)
         observations, actions, labels, phases, done_rows = [obs], [], [], [], []
+        executed: list[np.ndarray] = []
         fault = None
         while len(actions) < max_steps:
             action = expert.act(obs) if isinstance(expert, FeedbackDriver) else expert.act()
@@ -130,7 +135,8 @@ def run_play_episode(
                 tail -= 1
             obs, _, _, truncated, info = env.step(action)
             observations.append(obs)
-            actions.append(action)
+            actions.append(expert.clean_action.copy() if clean_actions else action)
+            executed.append(action)
             labels.append(expert.label)
             phases.append(PHASES.index(expert.phase.split(":")[-1]))
             done_rows.append([info["subtask_done"][n] for n in SUBTASKS])
@@ -146,6 +152,9 @@ def run_play_episode(
     done_arr = np.asarray(done_rows, dtype=bool).reshape(length, len(SUBTASKS))
     truncations = np.zeros(length, dtype=bool)
     truncations[-1] = True
+    extras = {"subtask_done": done_arr, "phase": np.asarray(phases, dtype=np.int64)}
+    if clean_actions:
+        extras["executed_actions"] = np.asarray(executed, dtype=np.float32)
     episode = Episode(
         observations=np.asarray(observations, dtype=np.float32),
         actions=np.asarray(actions, dtype=np.float32),
@@ -153,7 +162,7 @@ def run_play_episode(
         terminations=np.zeros(length, dtype=bool),
         truncations=truncations,
         subtasks=labels_arr,
-        extras={"subtask_done": done_arr, "phase": np.asarray(phases, dtype=np.int64)},
+        extras=extras,
         reset_seed=reset_seed,
     )
     first = np.where(done_arr.any(axis=0), done_arr.argmax(axis=0), length)
@@ -173,15 +182,15 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
-def _play_worker(args: tuple[int, int, float, str, int, bool, str]) -> PlayResult:
-    """One play episode from (seed, index, noise, obs_layout, max_steps, redraw, demonstrator):
-    the first valid of up to MAX_ATTEMPTS draws when redraw, else the first draw (a pool job,
-    picklable)."""
-    seed, index, noise, obs_layout, max_steps, redraw, demonstrator = args
+def _play_worker(args: tuple[int, int, float, str, int, bool, str, bool]) -> PlayResult:
+    """One play episode from (seed, index, noise, obs_layout, max_steps, redraw, demonstrator,
+    clean_actions): the first valid of up to MAX_ATTEMPTS draws when redraw, else the first
+    draw (a pool job, picklable)."""
+    seed, index, noise, obs_layout, max_steps, redraw, demonstrator, clean_actions = args
     for attempt in range(MAX_ATTEMPTS if redraw else 1):
         result = run_play_episode(
             episode_seed(seed, index, attempt), noise, obs_layout, max_steps=max_steps,
-            demonstrator=demonstrator,
+            demonstrator=demonstrator, clean_actions=clean_actions,
         )
         if result.valid:
             break
@@ -198,6 +207,7 @@ def generate_kitchen_play_results(
     max_steps: int = PLAY_MAX_STEPS,
     redraw: bool = False,
     demonstrator: str = "plan",
+    clean_actions: bool = False,
 ) -> list[PlayResult]:
     """`run_play_episode` for episodes 0..num_episodes-1, in `workers` processes, results in
     episode order. The processes are spawned (the caller's threads and torch state are not
@@ -208,7 +218,8 @@ def generate_kitchen_play_results(
     redraw=True replaces an invalid trajectory by a new draw (for datasets).
     """
     jobs = [
-        (seed, i, noise, obs_layout, max_steps, redraw, demonstrator) for i in range(num_episodes)
+        (seed, i, noise, obs_layout, max_steps, redraw, demonstrator, clean_actions)
+        for i in range(num_episodes)
     ]
     results: list[PlayResult] = []
     if workers <= 1 or num_episodes <= 1:
@@ -234,6 +245,7 @@ def generate_kitchen_play_episodes(
     noise: float = DEFAULT_NOISE,
     obs_layout: str = "named",
     demonstrator: str = "plan",
+    clean_actions: bool = False,
 ) -> list[Episode]:
     """Task-agnostic Franka Kitchen play data, like the human "kitchen-mixed" data.
 
@@ -244,10 +256,10 @@ def generate_kitchen_play_episodes(
     idle); `extras["subtask_done"]` (T, 7) holds the completion events after each step and
     `extras["phase"]` (T,) the expert's phase (index into PHASES). Deterministic for a seed,
     whatever `workers`; `progress(n_done)` is called after each trajectory. `demonstrator`:
-    see DEMONSTRATORS.
+    see DEMONSTRATORS; `clean_actions`: see `run_play_episode`.
     """
     results = generate_kitchen_play_results(
         num_episodes, seed, progress, workers, noise, obs_layout, redraw=True,
-        demonstrator=demonstrator,
+        demonstrator=demonstrator, clean_actions=clean_actions,
     )
     return [replace(r.episode, id=i) for i, r in enumerate(results)]
