@@ -7,7 +7,7 @@ Office-like).
         [--clean-actions] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
-        [--policies label no_label]
+        [--previous-action] [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
 same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -205,10 +205,20 @@ class EventLabels:
         return out
 
 
-def steps_of(episodes: Sequence[Episode], num_subtasks: int
+def with_previous_action(ep: Episode) -> np.ndarray:
+    """(T, obs + act) each step's observation and the action executed before it (zeros at the
+    first step): the input of a policy that sees its own last action."""
+    executed = np.asarray(ep.extras.get("executed_actions", ep.actions), dtype=np.float32)
+    prev = np.concatenate([np.zeros_like(executed[:1]), executed[:-1]])
+    return np.concatenate([ep.observations[:-1], prev], axis=1)
+
+
+def steps_of(episodes: Sequence[Episode], num_subtasks: int, previous_action: bool = False
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every (s_t, a_t, one-hot label_t) of the episodes."""
-    obs = np.concatenate([ep.observations[:-1] for ep in episodes]).astype(np.float32)
+    """Every (s_t, a_t, one-hot label_t) of the episodes; s_t with the previous executed action
+    appended when `previous_action`."""
+    obs = np.concatenate([with_previous_action(ep) if previous_action else ep.observations[:-1]
+                          for ep in episodes]).astype(np.float32)
     act = np.concatenate([ep.actions for ep in episodes]).astype(np.float32)
     lab = np.concatenate([label_one_hot(ep.subtasks, num_subtasks) for ep in episodes])
     return obs, act, lab
@@ -266,6 +276,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         default="clock",
                         help="clock: the demonstration's label at the same step; progress, "
                              "synced: timed by the policy's own completions (EventLabels)")
+    parser.add_argument("--previous-action", action="store_true",
+                        help="give the policies the action executed at the step before (in "
+                             "closed loop their own): a trace of the demonstrator's hidden "
+                             "reference")
     parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
                         default=["label", "no_label"], help="which policies to fit and score")
     parser.add_argument("--seed", type=int, default=0)
@@ -293,8 +307,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                              f"not the {len(data.episodes)} of {info['dataset_id']}")
         held_out = split_by_trajectory(scored, fraction, args.seed)[1]
     demos = held_out[: args.demos] if args.demos is not None else held_out
-    obs, act, lab = steps_of(train, s)
-    v_obs, v_act, v_lab = steps_of(held_out, s)
+    obs, act, lab = steps_of(train, s, args.previous_action)
+    v_obs, v_act, v_lab = steps_of(held_out, s, args.previous_action)
 
     policies: dict[str, BCPolicy] = {}
     result: dict[str, Any] = {
@@ -313,6 +327,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed},
         "label_every": args.label_every,
         "label_timing": args.label_timing,
+        "previous_action": args.previous_action,
         "action_r2": {}, "train_loss_per_1000": {}, "closed_loop": {},
     }
     with torch_threads(1):
@@ -337,14 +352,21 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
         def act_with(name: str) -> Any:
             policy = policies[name]
+            last = np.zeros((len(demos), act.shape[1]), dtype=np.float32)
 
             def told(t: int, rows: slice) -> np.ndarray:
                 return labels[rows, t] if timed is None else timed.label(t, rows)
 
             def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
                 extra = torch.from_numpy(told(t, rows)) if name == "label" else None
+                x = np.asarray(obs_now, dtype=np.float32)
+                if args.previous_action:
+                    last[rows] = 0.0 if t == 0 else last[rows]
+                    x = np.concatenate([x, last[rows]], axis=1)
                 with torch.no_grad():
-                    return policy(np.asarray(obs_now, dtype=np.float32), extra).numpy()
+                    out = policy(x, extra).numpy()
+                last[rows] = out
+                return out
             return run
 
         def factory(n: int, steps: int) -> Any:

@@ -96,3 +96,16 @@ def test_synced_labels_hold_the_demonstrations_clock_until_the_policy_completes_
     env = labels.wrap(ScriptedEnv([{0: 1, 1: 5}]))
     got = [g[0] for g in told(labels, env, 8, slice(0, 1))]
     assert got == [i, 0, 0, i, i, 1, i, i]
+
+
+def test_previous_action_input_is_the_executed_action_one_step_before():
+    ep = demo([0, 0, 1], events={})
+    ep.observations[:] = np.arange(8, dtype=np.float32).reshape(4, 2)
+    ep.actions[:, 0] = [5.0, 6.0, 7.0]
+    np.testing.assert_array_equal(label_oracle.with_previous_action(ep),
+                                  [[0, 1, 0], [2, 3, 5], [4, 5, 6]])
+    # With DART-style labels the input is what was executed, not the clean label.
+    ep.extras["executed_actions"] = np.array([[-5.0], [-6.0], [-7.0]], np.float32)
+    np.testing.assert_array_equal(label_oracle.with_previous_action(ep)[:, 2], [0, -5, -6])
+    obs, act, lab = label_oracle.steps_of([ep, ep], S, previous_action=True)
+    assert obs.shape == (6, 3) and act.shape == (6, 1) and lab.shape == (6, S + 1)
