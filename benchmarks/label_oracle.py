@@ -7,7 +7,7 @@ Office-like).
         [--clean-actions] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
-        [--previous-action] [--policies label no_label]
+        [--previous-action] [--bc-seed N] [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
 same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -85,7 +85,7 @@ class BCPolicy(torch.nn.Module):
 def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: argparse.Namespace
            ) -> tuple[BCPolicy, list[float]]:
     """Mean-squared-error BC on (obs, extra) -> clipped action, Adam with a cosine schedule."""
-    torch.manual_seed(args.seed)
+    torch.manual_seed(args.bc_seed)
     normalizer = ObsNormalizer(obs.shape[1]).fit(obs)
     policy = BCPolicy(normalizer, 0 if extra is None else extra.shape[1], act.shape[1],
                       args.hidden, args.layers)
@@ -94,7 +94,7 @@ def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: arg
     x = torch.from_numpy(obs)
     e = None if extra is None else torch.from_numpy(extra)
     y = torch.from_numpy(np.clip(act, -1.0, 1.0))
-    rng = np.random.default_rng(args.seed + 1)
+    rng = np.random.default_rng(args.bc_seed + 1)
     losses, running = [], 0.0
     for step in range(args.steps):
         idx = torch.from_numpy(rng.integers(0, len(y), size=args.batch_size))
@@ -282,9 +282,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                              "reference")
     parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
                         default=["label", "no_label"], help="which policies to fit and score")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the split and the envs")
+    parser.add_argument("--bc-seed", type=int, default=None,
+                        help="seed of the BC fits (initial weights, batches); default --seed")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    args.bc_seed = args.seed if args.bc_seed is None else args.bc_seed
     timings: dict[str, float] = {}
     preset = PRESETS[args.env]
     subtasks = list(FAMILY_SUBTASKS[preset.family])
@@ -324,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                   "train_steps": int(len(act)), "held_out_trajectories": len(held_out),
                   "demos_scored": len(demos)},
         "bc": {"hidden": args.hidden, "layers": args.layers, "steps": args.steps,
-               "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed},
+               "batch_size": args.batch_size, "lr": args.lr, "seed": args.bc_seed},
         "label_every": args.label_every,
         "label_timing": args.label_timing,
         "previous_action": args.previous_action,
