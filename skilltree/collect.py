@@ -37,9 +37,9 @@ def collect(
     from `config`'s (an error: reusing it would train on other data than asked for).
     """
     dataset_id = config.resolved_dataset_id(family)
-    if config.clean_actions and family != "kitchen":
-        raise SkillTreeError(f"collect.clean_actions is for Franka Kitchen only; {family}'s "
-                             "demonstrator records the actions it executes")
+    if config.clean_actions and family == "minikitchen":
+        raise SkillTreeError("collect.clean_actions is for the MuJoCo families (kitchen, calvin, "
+                             "office); MiniKitchen's demonstrator records the actions it executes")
     root = Path(root) if root is not None else dataset_root()
     if not config.overwrite:
         try:
@@ -182,7 +182,8 @@ def _collect_ogbench(
     generate = getattr(ogbench_play, f"generate_{generator}_play_episodes")
     return _generate_and_write(
         lambda cb: generate(config.episodes, seed=config.seed, workers=workers,
-                            progress=cb or False, noise=noise),
+                            progress=cb or False, noise=noise,
+                            clean_actions=config.clean_actions),
         config, dataset_id, root, progress,
         progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
         env_id=env_id,
@@ -190,7 +191,7 @@ def _collect_ogbench(
                      "order (never the evaluation chain), by OGBench's Markov oracles with a "
                      "per-trajectory speed, noise and idle time."),
         algorithm_name="OGBench manipspace Markov oracles",
-        metadata={"workers": workers, "noise": noise,
+        metadata={"workers": workers, "noise": noise, "clean_actions": config.clean_actions,
                   "max_episode_steps": ogbench_play.FAMILIES[generator].max_steps},
         summary_extra={"workers": workers},
     )

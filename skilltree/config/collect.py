@@ -25,9 +25,10 @@ class CollectConfig:
     current observation, subtask and per-trajectory style alone. Other families have one
     demonstrator."""
     clean_actions: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
-    """Franka Kitchen only: record the expert's action before its noise while the noisy one is
-    executed (DART-style labels: the noise widens the states the data visits, each labelled
-    with the expert's correction); the executed actions go to `extras["executed_actions"]`."""
+    """MuJoCo families (kitchen, calvin, office): record the demonstrator's action before its
+    noise while the noisy one is executed (DART-style labels: the noise widens the states the
+    data visits, each labelled with the demonstrator's correction); the executed actions go to
+    `extras["executed_actions"]`."""
     workers: int | None = field(default=None, metadata=EXECUTION)
     """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
     None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's

@@ -95,6 +95,12 @@ class PlayStyle:
         out[:4] = out[:4] * self.speed + rng.normal(0.0, self.noise, 4)
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
+    def clean(self, action: np.ndarray) -> np.ndarray:
+        """`apply` without its noise: the command the oracle meant, at this style's speed."""
+        out = np.asarray(action, dtype=np.float64).copy()
+        out[:4] = out[:4] * self.speed
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
 
 @contextlib.contextmanager
 def _global_numpy_seed(seed: int) -> Iterator[None]:
@@ -145,12 +151,14 @@ def _play_env(family: str, max_steps: int) -> ManipSpaceTaskEnv:
 
 def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
                      chain: Sequence[str] | None = None, max_steps: int | None = None,
-                     start: dict | None = None) -> PlayResult:
+                     start: dict | None = None, clean_actions: bool = False) -> PlayResult:
     """Generate one play trajectory of `family`, fully from `seed`.
 
     `chain` fixes the subtasks (they must be feasible when their turn comes); by default 2-4
     random feasible ones. `start` overrides the family's random play start. The trajectory is
-    marked truncated at its last step.
+    marked truncated at its last step. With `clean_actions` the episode's actions are the
+    oracle's commands before their noise while the noisy ones are executed (DART-style labels),
+    the executed ones in `extras["executed_actions"]`; the draws are the same either way.
     """
     spec = FAMILIES[family]
     max_steps = spec.max_steps if max_steps is None else int(max_steps)
@@ -159,15 +167,17 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
     count = len(chain) if chain is not None else int(rng.integers(2, 5))
     env = _play_env(family, max_steps)
     names = env.subtasks
-    observations, actions, labels, done_rows = [], [], [], []
+    observations, actions, labels, done_rows, executed = [], [], [], [], []
     attempted: list[str] = []
     fault = None
 
-    def record(obs, action, label, info) -> bool:
-        """Append one step; True when the trajectory must end."""
+    def record(obs, action, label, info, clean=None) -> bool:
+        """Append one step (`clean`: the label, where it is not the executed action); True
+        when the trajectory must end."""
         nonlocal fault
         observations.append(obs)
-        actions.append(action)
+        actions.append(action if clean is None or not clean_actions else clean)
+        executed.append(action)
         labels.append(label)
         done_rows.append([info["subtask_done"][n] for n in names])
         if "fault" in info:
@@ -204,9 +214,10 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
             oracle.reset(obs, info)
         label = names.index(name)
         for _ in range(ORACLE_MAX_STEPS):
-            action = style.apply(oracle.select_action(obs, info), rng)
+            command = oracle.select_action(obs, info)
+            action = style.apply(command, rng)
             obs, _, _, _, step_info = env.step(action)
-            if (ended := record(obs, action, label, step_info)):
+            if (ended := record(obs, action, label, step_info, style.clean(command))):
                 break
             if oracle.done:
                 break
@@ -217,11 +228,11 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
             break
     # A fixed `start` is a reset option, which the reset seed alone does not reproduce.
     return _result(env, spec, observations, actions, labels, done_rows, attempted, fault,
-                   reset_seed if start is None else None)
+                   reset_seed if start is None else None, executed if clean_actions else None)
 
 
 def _result(env, spec: PlayFamily, observations, actions, labels, done_rows, attempted,
-            fault, reset_seed: int | None = None) -> PlayResult:
+            fault, reset_seed: int | None = None, executed=None) -> PlayResult:
     names = env.subtasks
     length = len(actions)
     labels_arr = np.asarray(labels, dtype=np.int64)
@@ -236,7 +247,9 @@ def _result(env, spec: PlayFamily, observations, actions, labels, done_rows, att
         terminations=np.zeros(length, dtype=bool),
         truncations=truncations,
         subtasks=labels_arr,
-        extras={"subtask_done": done_arr},
+        extras={"subtask_done": done_arr} if executed is None else {
+            "subtask_done": done_arr,
+            "executed_actions": np.asarray(executed, dtype=np.float32).reshape(length, 5)},
         reset_seed=reset_seed,
     )
     first = np.where(done_arr.any(axis=0), done_arr.argmax(axis=0), length)
@@ -263,10 +276,11 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
-def _play_worker(args: tuple[str, int, int, float, bool]) -> PlayResult:
-    family, seed, index, noise, redraw = args
+def _play_worker(args: tuple[str, int, int, float, bool, bool]) -> PlayResult:
+    family, seed, index, noise, redraw, clean_actions = args
     for attempt in range(MAX_ATTEMPTS if redraw else 1):
-        result = run_play_episode(family, episode_seed(seed, index, attempt), noise)
+        result = run_play_episode(family, episode_seed(seed, index, attempt), noise,
+                                  clean_actions=clean_actions)
         if result.valid:
             break
     return result
@@ -280,15 +294,17 @@ def generate_play_results(
     progress: bool | Callable[[int], None] = False,
     noise: float = DEFAULT_NOISE,
     redraw: bool = True,
+    clean_actions: bool = False,
 ) -> list[PlayResult]:
     """`run_play_episode` for episodes 0..num_episodes-1 in `workers` spawned processes,
     results in episode order (a script calling this with workers > 1 needs the usual
     `if __name__ == "__main__":` guard). `progress`: True shows the project's progress bar, a
     callable receives the count done. redraw=False keeps every first draw (for measuring the
-    oracles); redraw=True replaces an invalid trajectory by a new draw (for datasets)."""
+    oracles); redraw=True replaces an invalid trajectory by a new draw (for datasets).
+    `clean_actions`: see `run_play_episode`."""
     if family not in FAMILIES:
         raise ValueError(f"unknown OGBench family {family!r}; known: {', '.join(FAMILIES)}")
-    jobs = [(family, seed, i, noise, redraw) for i in range(num_episodes)]
+    jobs = [(family, seed, i, noise, redraw, clean_actions) for i in range(num_episodes)]
     results: list[PlayResult] = []
     label = f"play {family} ({workers} worker{'s' if workers > 1 else ''})"
     with progress_bar(label, num_episodes, enabled=progress is True) as bar:
@@ -315,13 +331,17 @@ def _episodes(results: list[PlayResult]) -> list[Episode]:
 
 def generate_scene_play_episodes(num_episodes: int, seed: int, workers: int = 2,
                                  progress: bool | Callable[[int], None] = False,
-                                 noise: float = DEFAULT_NOISE) -> list[Episode]:
+                                 noise: float = DEFAULT_NOISE,
+                                 clean_actions: bool = False) -> list[Episode]:
     """CALVIN-like play data on `Scene-v0` (see the module docstring)."""
-    return _episodes(generate_play_results("scene", num_episodes, seed, workers, progress, noise))
+    return _episodes(generate_play_results("scene", num_episodes, seed, workers, progress, noise,
+                                           clean_actions=clean_actions))
 
 
 def generate_cube_play_episodes(num_episodes: int, seed: int, workers: int = 2,
                                 progress: bool | Callable[[int], None] = False,
-                                noise: float = DEFAULT_NOISE) -> list[Episode]:
+                                noise: float = DEFAULT_NOISE,
+                                clean_actions: bool = False) -> list[Episode]:
     """Office-like play data on `Cube-v0` (see the module docstring)."""
-    return _episodes(generate_play_results("cube", num_episodes, seed, workers, progress, noise))
+    return _episodes(generate_play_results("cube", num_episodes, seed, workers, progress, noise,
+                                           clean_actions=clean_actions))

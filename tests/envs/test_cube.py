@@ -161,6 +161,19 @@ def test_a_play_episodes_reset_seed_restarts_it_exactly_on_the_check_env():
     assert fixed.episode.reset_seed is None  # a reset option the seed alone does not restore
 
 
+def test_clean_labels_retrace_the_noisy_play_episode():
+    chain = ("put cube B in container B",)
+    noisy = run_play_episode("cube", seed=0, chain=chain)
+    clean = run_play_episode("cube", seed=0, chain=chain, clean_actions=True)
+    np.testing.assert_array_equal(clean.episode.observations, noisy.episode.observations)
+    np.testing.assert_array_equal(clean.episode.extras["executed_actions"], noisy.episode.actions)
+    assert clean.events == noisy.events and "executed_actions" not in noisy.episode.extras
+    gap = clean.episode.actions - noisy.episode.actions
+    np.testing.assert_array_equal(gap[:, 4], 0.0)  # the gripper command carries no noise
+    idle = noisy.episode.subtasks < 0  # pauses are the idle action, noise-free either way
+    assert not gap[idle].any() and np.abs(gap[~idle, :4]).mean() > 0.01
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SUBTASKS)
 def test_oracle_completes_every_subtask(name):

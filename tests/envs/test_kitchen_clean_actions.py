@@ -64,11 +64,11 @@ def test_clean_dataset_round_trips_and_is_named_apart(tmp_path):
         collect(plain, "kitchen", root=tmp_path, progress=False)
 
 
-def test_clean_actions_is_kitchen_only():
+def test_clean_actions_is_refused_on_minikitchen():
     cfg = build_config("minikitchen", file_overrides={"collect": {"clean_actions": True}})
-    assert any("collect.clean_actions is for Franka Kitchen only" in p
+    assert any("collect.clean_actions is for the MuJoCo families" in p
                for p in config_problems(cfg))
-    with pytest.raises(SkillTreeError, match="collect.clean_actions is for Franka Kitchen only"):
+    with pytest.raises(SkillTreeError, match="collect.clean_actions is for the MuJoCo families"):
         collect(CollectConfig(episodes=1, clean_actions=True), "minikitchen", progress=False)
     kitchen = build_config("kitchen-mkbl", file_overrides={"collect": {"clean_actions": True}})
     assert not any("clean_actions" in p for p in config_problems(kitchen))
