@@ -105,6 +105,10 @@ experts and data"). Results are therefore not directly comparable with the paper
 numbers."""
 
 _KITCHEN_COMMON: dict[str, Any] = {
+    # DART-style play data: three times the plan expert's default action noise, each step
+    # labelled with the expert's noise-free action, so the data shows the corrections a
+    # closed-loop imitator needs (docs/design.md, "Clean labels under wider noise").
+    "collect": {"noise": 0.15, "clean_actions": True},
     # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
     "pretrain": {"num_skills": 16, "prior_depth": 6,
                  # 6,000 steps: more did not lower Kitchen's held-out action error

@@ -88,7 +88,7 @@ def test_minikitchen_preset_collects_its_measured_dataset_size() -> None:
     cfg = build_config(env="minikitchen-mlsh")
     assert cfg.collect.episodes == 2400
     assert cfg.dataset_ref() == "minikitchen/play-2400ep-s0-v0"
-    assert resolve_preset("kitchen-mkbl").overrides.get("collect") is None  # Kitchen keeps 600
+    assert "episodes" not in resolve_preset("kitchen-mkbl").overrides["collect"]  # Kitchen: 600
 
 
 @pytest.mark.parametrize("env", ["kitchen-mkbl", "kitchen-mlsh"])

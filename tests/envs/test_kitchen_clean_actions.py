@@ -70,6 +70,6 @@ def test_clean_actions_is_refused_on_minikitchen():
                for p in config_problems(cfg))
     with pytest.raises(SkillTreeError, match="collect.clean_actions is for the MuJoCo families"):
         collect(CollectConfig(episodes=1, clean_actions=True), "minikitchen", progress=False)
-    kitchen = build_config("kitchen-mkbl", file_overrides={"collect": {"clean_actions": True}})
+    kitchen = build_config("kitchen-mkbl", file_overrides={"collect": {"noise": None}})
     assert not any("clean_actions" in p for p in config_problems(kitchen))
     assert kitchen.dataset_ref() == "kitchen/play-600ep-s0-clean-v0"

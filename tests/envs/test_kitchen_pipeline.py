@@ -48,7 +48,8 @@ def test_kitchen_presets_and_alias():
     assert cfg.preset.name == "kitchen-mkbl" and cfg.preset.family == "kitchen"
     assert cfg.preset.env_id == "Kitchen-MKBL-v0" and cfg.preset.tasks == MKBL
     assert cfg.preset.play_env_id == "Kitchen-v0"
-    assert cfg.dataset_ref() == "kitchen/play-600ep-s0-v0"
+    assert cfg.dataset_ref() == "kitchen/play-600ep-s0-n0p15-clean-v0"  # DART-style play data
+    assert (cfg.collect.noise, cfg.collect.clean_actions) == (0.15, True)
     mlsh = build_config("kitchen-mlsh")
     assert mlsh.preset.env_id == "Kitchen-MLSH-v0" and mlsh.preset.tasks == MLSH
     for c in (cfg, mlsh):
