@@ -72,10 +72,10 @@ def _check_reuse(config: CollectConfig, family: str, dataset_id: str, path: Path
     if config.noise is not None:
         wanted["noise"] = float(config.noise)
     defaults = {"demonstrator": "plan", "clean_actions": False}
+    if family != "kitchen":
+        del wanted["demonstrator"]  # the other families have one demonstrator
     for key, value in wanted.items():
         have = stored.get(key, defaults.get(key, value))
-        if key == "demonstrator" and family != "kitchen":
-            continue
         if have != value:
             option = "collect.seed" if key == "generator_seed" else f"collect.{key}"
             raise SkillTreeError(
