@@ -111,9 +111,9 @@ _KITCHEN_COMMON: dict[str, Any] = {
     "collect": {"noise": 0.15, "clean_actions": True},
     # The paper's Kitchen values: K = 16 skills, a depth-6 prior / policy tree.
     "pretrain": {"num_skills": 16, "prior_depth": 6,
-                 # 6,000 steps: more did not lower Kitchen's held-out action error
-                 # (docs/design.md, "Franka Kitchen: horizon, experts and data").
-                 "steps": 6000,
+                 # 20,000 steps: on the DART-style data the skills redo 50.6% of held-out
+                 # completions against 36.4% at 6,000 (docs/results/kitchen-skills.md, 9).
+                 "steps": 20000,
                  # Standardised actions: the +-1 fingers no longer dominate what the codes
                  # encode (docs/design.md, "Stage 1: standardised actions").
                  "action_norm": "std",

@@ -55,7 +55,7 @@ def test_kitchen_presets_and_alias():
     for c in (cfg, mlsh):
         assert c.preset.max_episode_steps == 400
         assert (c.pretrain.num_skills, c.pretrain.prior_depth) == (16, 6)
-        assert c.pretrain.steps == 6000  # the measured Kitchen runs' Stage 1, not MiniKitchen's
+        assert c.pretrain.steps == 20000  # the measured Kitchen Stage 1, not MiniKitchen's
         assert c.pretrain.action_norm == "std"
         assert c.train.delta == 1.5 and c.train.total_env_steps == 600_000
         assert c.distill.dc_threshold == 2
