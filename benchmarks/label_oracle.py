@@ -252,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--noise", type=float, default=None,
                         help="the demonstrator's action-noise scale (collect.noise)")
     parser.add_argument("--clean-actions", action="store_true",
-                        help="Franka Kitchen: labels before the noise (collect.clean_actions)")
+                        help="labels before the demonstrator's noise (collect.clean_actions)")
     parser.add_argument("--collect-workers", type=int, default=None,
                         help="processes generating the play data if it is missing")
     parser.add_argument("--held-out", type=int, default=90,
@@ -364,11 +364,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 extra = torch.from_numpy(told(t, rows)) if name == "label" else None
                 x = np.asarray(obs_now, dtype=np.float32)
                 if args.previous_action:
-                    last[rows] = 0.0 if t == 0 else last[rows]
+                    if t == 0:
+                        last[rows] = 0.0
                     x = np.concatenate([x, last[rows]], axis=1)
                 with torch.no_grad():
                     out = policy(x, extra).numpy()
-                last[rows] = out
+                if args.previous_action:
+                    last[rows] = out
                 return out
             return run
 

@@ -37,9 +37,8 @@ def collect(
     from `config`'s (an error: reusing it would train on other data than asked for).
     """
     dataset_id = config.resolved_dataset_id(family)
-    if config.clean_actions and family == "minikitchen":
-        raise SkillTreeError("collect.clean_actions is for the MuJoCo families (kitchen, calvin, "
-                             "office); MiniKitchen's demonstrator records the actions it executes")
+    if (problem := config.family_problem(family)) is not None:
+        raise SkillTreeError(problem)
     root = Path(root) if root is not None else dataset_root()
     if not config.overwrite:
         try:

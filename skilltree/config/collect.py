@@ -39,6 +39,13 @@ class CollectConfig:
     overwrite: bool = False
     """Regenerate even if a complete dataset with this id exists."""
 
+    def family_problem(self, family: str) -> str | None:
+        """Why these settings cannot generate `family`'s data, or None."""
+        if self.clean_actions and family == "minikitchen":
+            return ("collect.clean_actions is for the MuJoCo families (kitchen, calvin, office); "
+                    "MiniKitchen's demonstrator records the actions it executes")
+        return None
+
     def resolved_workers(self) -> int:
         if self.workers is None:
             return min(2, os.cpu_count() or 1)

@@ -379,9 +379,8 @@ def config_problems(cfg: Config) -> list[str]:
     if cfg.collect.demonstrator != "plan" and cfg.preset.family != "kitchen":
         problems.append(f"collect.demonstrator={cfg.collect.demonstrator} is for Franka Kitchen "
                         f"only; {cfg.preset.family} has one demonstrator")
-    if cfg.collect.clean_actions and cfg.preset.family == "minikitchen":
-        problems.append("collect.clean_actions is for the MuJoCo families (kitchen, calvin, "
-                        "office); MiniKitchen's demonstrator records the actions it executes")
+    if (problem := cfg.collect.family_problem(cfg.preset.family)) is not None:
+        problems.append(problem)
     p, t = cfg.pretrain, cfg.train
     if p.num_skills < 2:
         problems.append(f"pretrain.num_skills (K) must be >= 2, got {p.num_skills}")

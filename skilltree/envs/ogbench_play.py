@@ -90,16 +90,19 @@ class PlayStyle:
                    noise=float(noise * rng.uniform(0.3, 1.5)),
                    pause_max=int(rng.integers(0, 9)))
 
-    def apply(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _scaled(self, action: np.ndarray) -> np.ndarray:
         out = np.asarray(action, dtype=np.float64).copy()
-        out[:4] = out[:4] * self.speed + rng.normal(0.0, self.noise, 4)
+        out[:4] = out[:4] * self.speed
+        return out
+
+    def apply(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        out = self._scaled(action)
+        out[:4] += rng.normal(0.0, self.noise, 4)
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     def clean(self, action: np.ndarray) -> np.ndarray:
         """`apply` without its noise: the command the oracle meant, at this style's speed."""
-        out = np.asarray(action, dtype=np.float64).copy()
-        out[:4] = out[:4] * self.speed
-        return np.clip(out, -1.0, 1.0).astype(np.float32)
+        return np.clip(self._scaled(action), -1.0, 1.0).astype(np.float32)
 
 
 @contextlib.contextmanager
