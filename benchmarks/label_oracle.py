@@ -4,7 +4,7 @@ Office-like).
 
     python benchmarks/label_oracle.py [--env kitchen-mkbl|calvin|office] --episodes 660
         --held-out 90 --seed 0 --out DIR [--demonstrator plan|feedback] [--noise S]
-        [--clean-actions] [--train-episodes N]
+        [--clean-actions] [--oracle-backoff random|home] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
         [--previous-action] [--bc-seed N] [--policies label no_label]
@@ -253,6 +253,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         help="the demonstrator's action-noise scale (collect.noise)")
     parser.add_argument("--clean-actions", action="store_true",
                         help="labels before the demonstrator's noise (collect.clean_actions)")
+    parser.add_argument("--oracle-backoff", choices=["random", "home"], default="random",
+                        help="OGBench oracles' back-off after a subtask (collect.oracle_backoff)")
     parser.add_argument("--collect-workers", type=int, default=None,
                         help="processes generating the play data if it is missing")
     parser.add_argument("--held-out", type=int, default=90,
@@ -296,6 +298,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     info = collect(CollectConfig(episodes=args.episodes, seed=args.data_seed,
                                  noise=args.noise, clean_actions=args.clean_actions,
+                                 oracle_backoff=args.oracle_backoff,
                                  workers=args.collect_workers, demonstrator=args.demonstrator),
                    preset.family, progress=False)
     data = load_play_data(preset, info["dataset_id"])
@@ -319,6 +322,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "demonstrator": args.demonstrator,
         "noise": args.noise,
         "clean_actions": args.clean_actions,
+        "oracle_backoff": args.oracle_backoff,
         "dataset_id": info["dataset_id"],
         "dataset_generated": not info["skipped"],
         "score_dataset": args.score_dataset or info["dataset_id"],

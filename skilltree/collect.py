@@ -70,9 +70,11 @@ def _check_reuse(config: CollectConfig, family: str, dataset_id: str, path: Path
                               "clean_actions": config.clean_actions}
     if config.noise is not None:
         wanted["noise"] = float(config.noise)
-    defaults = {"demonstrator": "plan", "clean_actions": False}
+    defaults = {"demonstrator": "plan", "clean_actions": False, "oracle_backoff": "random"}
     if family != "kitchen":
         del wanted["demonstrator"]  # the other families have one demonstrator
+    if family in OGBENCH_PLAY:
+        wanted["oracle_backoff"] = config.oracle_backoff
     for key, value in wanted.items():
         have = stored.get(key, defaults.get(key, value))
         if have != value:
@@ -182,7 +184,7 @@ def _collect_ogbench(
     return _generate_and_write(
         lambda cb: generate(config.episodes, seed=config.seed, workers=workers,
                             progress=cb or False, noise=noise,
-                            clean_actions=config.clean_actions),
+                            clean_actions=config.clean_actions, backoff=config.oracle_backoff),
         config, dataset_id, root, progress,
         progress_label=f"collect {dataset_id} ({workers} worker{'s' if workers > 1 else ''})",
         env_id=env_id,
@@ -191,6 +193,7 @@ def _collect_ogbench(
                      "per-trajectory speed, noise and idle time."),
         algorithm_name="OGBench manipspace Markov oracles",
         metadata={"workers": workers, "noise": noise, "clean_actions": config.clean_actions,
+                  "oracle_backoff": config.oracle_backoff,
                   "max_episode_steps": ogbench_play.FAMILIES[generator].max_steps},
         summary_extra={"workers": workers},
     )

@@ -29,13 +29,17 @@ class CollectConfig:
     noise while the noisy one is executed (DART-style labels: the noise widens the states the
     data visits, each labelled with the demonstrator's correction); the executed actions go to
     `extras["executed_actions"]`."""
+    oracle_backoff: Literal["random", "home"] = field(default="random", metadata=OMIT_AT_DEFAULT)
+    """OGBench families (calvin, office): where each oracle backs off to after its subtask.
+    `random`: OGBench's random pose, drawn per subtask and never observed; `home`: one fixed
+    pose above the table's centre, so the back-off is a function of the state."""
     workers: int | None = field(default=None, metadata=EXECUTION)
     """Processes generating Franka Kitchen play data (MuJoCo steps one simulation per process);
     None = min(2, os.cpu_count()). The data is the same whatever the number. MiniKitchen's
     generator is vectorised and ignores it."""
     dataset_id: str | None = None
     """Minari id to write; default `<family>/play-<episodes>ep-s<seed>[-feedback][-n<noise>]
-    [-clean]-v0`, a tag for each setting away from its default (noise 0.1: `-n0p1`)."""
+    [-clean][-home]-v0`, a tag for each setting away from its default (noise 0.1: `-n0p1`)."""
     overwrite: bool = False
     """Regenerate even if a complete dataset with this id exists."""
 
@@ -44,6 +48,9 @@ class CollectConfig:
         if self.clean_actions and family == "minikitchen":
             return ("collect.clean_actions is for the MuJoCo families (kitchen, calvin, office); "
                     "MiniKitchen's demonstrator records the actions it executes")
+        if self.oracle_backoff != "random" and family not in ("calvin", "office"):
+            return (f"collect.oracle_backoff is for the OGBench families (calvin, office); the "
+                    f"{family} demonstrator has no such setting")
         return None
 
     def resolved_workers(self) -> int:
@@ -59,4 +66,5 @@ class CollectConfig:
         tag = "" if self.demonstrator == "plan" else f"-{self.demonstrator}"
         tag += "" if self.noise is None else "-n" + f"{self.noise:g}".replace(".", "p")
         tag += "-clean" if self.clean_actions else ""
+        tag += "" if self.oracle_backoff == "random" else f"-{self.oracle_backoff}"
         return f"{family}/play-{self.episodes}ep-s{self.seed}{tag}-v0"

@@ -49,6 +49,8 @@ ORACLE_MAX_STEPS = 160
 """Step budget of one oracle run (pick-and-place takes ~60-100 steps at full speed)."""
 DEFAULT_NOISE = 0.1
 """Standard deviation of the action noise at style noise 1 (OGBench's own data uses 0.1)."""
+HOME_POSE = (np.array([0.425, 0.0, 0.275]), 0.0)
+"""The `home` back-off: effector position (the centre of OGBench's arm-sampling box) and yaw."""
 MAX_ATTEMPTS = 6
 
 
@@ -154,7 +156,8 @@ def _play_env(family: str, max_steps: int) -> ManipSpaceTaskEnv:
 
 def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
                      chain: Sequence[str] | None = None, max_steps: int | None = None,
-                     start: dict | None = None, clean_actions: bool = False) -> PlayResult:
+                     start: dict | None = None, clean_actions: bool = False,
+                     backoff: str = "random") -> PlayResult:
     """Generate one play trajectory of `family`, fully from `seed`.
 
     `chain` fixes the subtasks (they must be feasible when their turn comes); by default 2-4
@@ -162,6 +165,8 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
     marked truncated at its last step. With `clean_actions` the episode's actions are the
     oracle's commands before their noise while the noisy ones are executed (DART-style labels),
     the executed ones in `extras["executed_actions"]`; the draws are the same either way.
+    `backoff`: where an oracle goes after its subtask, `random` (OGBench's pose, drawn per
+    subtask) or `home` (`HOME_POSE`); the random draw is made either way.
     """
     spec = FAMILIES[family]
     max_steps = spec.max_steps if max_steps is None else int(max_steps)
@@ -215,6 +220,9 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
         info = {**env.sim.compute_ob_info(), **targets}
         with _global_numpy_seed(int(rng.integers(2**31))):
             oracle.reset(obs, info)
+        if backoff == "home":  # the oracles read these two attributes in their last phase
+            oracle._final_pos = HOME_POSE[0].copy()
+            oracle._final_yaw = HOME_POSE[1]
         label = names.index(name)
         for _ in range(ORACLE_MAX_STEPS):
             command = oracle.select_action(obs, info)
@@ -279,11 +287,11 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
-def _play_worker(args: tuple[str, int, int, float, bool, bool]) -> PlayResult:
-    family, seed, index, noise, redraw, clean_actions = args
+def _play_worker(args: tuple[str, int, int, float, bool, bool, str]) -> PlayResult:
+    family, seed, index, noise, redraw, clean_actions, backoff = args
     for attempt in range(MAX_ATTEMPTS if redraw else 1):
         result = run_play_episode(family, episode_seed(seed, index, attempt), noise,
-                                  clean_actions=clean_actions)
+                                  clean_actions=clean_actions, backoff=backoff)
         if result.valid:
             break
     return result
@@ -298,16 +306,17 @@ def generate_play_results(
     noise: float = DEFAULT_NOISE,
     redraw: bool = True,
     clean_actions: bool = False,
+    backoff: str = "random",
 ) -> list[PlayResult]:
     """`run_play_episode` for episodes 0..num_episodes-1 in `workers` spawned processes,
     results in episode order (a script calling this with workers > 1 needs the usual
     `if __name__ == "__main__":` guard). `progress`: True shows the project's progress bar, a
     callable receives the count done. redraw=False keeps every first draw (for measuring the
     oracles); redraw=True replaces an invalid trajectory by a new draw (for datasets).
-    `clean_actions`: see `run_play_episode`."""
+    `clean_actions`, `backoff`: see `run_play_episode`."""
     if family not in FAMILIES:
         raise ValueError(f"unknown OGBench family {family!r}; known: {', '.join(FAMILIES)}")
-    jobs = [(family, seed, i, noise, redraw, clean_actions) for i in range(num_episodes)]
+    jobs = [(family, seed, i, noise, redraw, clean_actions, backoff) for i in range(num_episodes)]
     results: list[PlayResult] = []
     label = f"play {family} ({workers} worker{'s' if workers > 1 else ''})"
     with progress_bar(label, num_episodes, enabled=progress is True) as bar:
@@ -335,16 +344,18 @@ def _episodes(results: list[PlayResult]) -> list[Episode]:
 def generate_scene_play_episodes(num_episodes: int, seed: int, workers: int = 2,
                                  progress: bool | Callable[[int], None] = False,
                                  noise: float = DEFAULT_NOISE,
-                                 clean_actions: bool = False) -> list[Episode]:
+                                 clean_actions: bool = False,
+                                 backoff: str = "random") -> list[Episode]:
     """CALVIN-like play data on `Scene-v0` (see the module docstring)."""
     return _episodes(generate_play_results("scene", num_episodes, seed, workers, progress, noise,
-                                           clean_actions=clean_actions))
+                                           clean_actions=clean_actions, backoff=backoff))
 
 
 def generate_cube_play_episodes(num_episodes: int, seed: int, workers: int = 2,
                                 progress: bool | Callable[[int], None] = False,
                                 noise: float = DEFAULT_NOISE,
-                                clean_actions: bool = False) -> list[Episode]:
+                                clean_actions: bool = False,
+                                backoff: str = "random") -> list[Episode]:
     """Office-like play data on `Cube-v0` (see the module docstring)."""
     return _episodes(generate_play_results("cube", num_episodes, seed, workers, progress, noise,
-                                           clean_actions=clean_actions))
+                                           clean_actions=clean_actions, backoff=backoff))
