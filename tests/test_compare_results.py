@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
-_spec = importlib.util.spec_from_file_location(
-    "compare_results", Path(__file__).resolve().parents[1] / "benchmarks" / "compare_results.py")
-compare_results = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(compare_results)
+from tests.benchmark_scripts import load_benchmark
+
+compare_results = load_benchmark("compare_results")
 
 
 def row(name: str, acs: float, leaves: int | None = None) -> dict:

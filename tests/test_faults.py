@@ -5,7 +5,6 @@ resumed with --resume gives the uninterrupted run's results and artifacts, byte 
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import os
 import random
 import shutil
@@ -21,11 +20,9 @@ import pytest
 from skilltree.cli import parse_config
 from skilltree.pipeline import run_stage
 from skilltree.runs import RunDir
+from tests.benchmark_scripts import load_benchmark
 
-_spec = importlib.util.spec_from_file_location(
-    "faults", Path(__file__).resolve().parents[1] / "benchmarks" / "faults.py")
-faults = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(faults)
+faults = load_benchmark("faults")
 
 MICRO = ["--pretrain.num-skills", "4", "--pretrain.prior-depth", "2",
          "--train.total-env-steps", "800", "--train.eval-every", "400",

@@ -3,20 +3,15 @@ held-out split the fit used."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 
 from skilltree.distill import DistillConfig, HighLevelDataset, fit_distilled_tree
 from skilltree.runs import RunDir
+from tests.benchmark_scripts import load_benchmark
 
-_spec = importlib.util.spec_from_file_location(
-    "fidelity_by_decision",
-    Path(__file__).resolve().parents[1] / "benchmarks" / "fidelity_by_decision.py")
-fbd = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fbd)
+fbd = load_benchmark("fidelity_by_decision")
 
 
 def test_agreement_per_decision_on_the_fits_own_heldout_split(tmp_path) -> None:

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
-_spec = importlib.util.spec_from_file_location(
-    "kl_curves", Path(__file__).resolve().parents[1] / "benchmarks" / "kl_curves.py")
-kl_curves = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(kl_curves)
+from tests.benchmark_scripts import load_benchmark
+
+kl_curves = load_benchmark("kl_curves")
 
 
 def fake_run(root: Path) -> Path:

@@ -4,17 +4,12 @@ each completion event until the policy's env reports that subtask done (`synced`
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
 from skilltree.data.episode import Episode
+from tests.benchmark_scripts import load_benchmark
 
-_spec = importlib.util.spec_from_file_location(
-    "label_oracle", Path(__file__).resolve().parents[1] / "benchmarks" / "label_oracle.py")
-label_oracle = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(label_oracle)
+label_oracle = load_benchmark("label_oracle")
 
 S = 3  # subtasks; the one-hot's last column is idle
 

@@ -3,9 +3,6 @@ the subtask's completion."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,12 +10,9 @@ pytest.importorskip("ogbench")
 
 from skilltree.data.episode import Episode  # noqa: E402
 from skilltree.subtasks import CUBE_SUBTASKS  # noqa: E402
+from tests.benchmark_scripts import load_benchmark  # noqa: E402
 
-_spec = importlib.util.spec_from_file_location(
-    "office_backoff_probe",
-    Path(__file__).resolve().parents[1] / "benchmarks" / "office_backoff_probe.py")
-probe = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(probe)
+probe = load_benchmark("office_backoff_probe")
 
 
 def test_offsets_take_the_labelled_cube_and_split_at_its_completion():

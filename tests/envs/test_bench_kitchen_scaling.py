@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+
+from tests.benchmark_scripts import load_benchmark
 
 
 def test_stage_2_rate_runs_on_the_kitchen_preset():
     pytest.importorskip("gymnasium_robotics")
-    spec = importlib.util.spec_from_file_location(
-        "bench_kitchen_scaling",
-        Path(__file__).resolve().parents[2] / "benchmarks" / "bench_kitchen_scaling.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("bench_kitchen_scaling")
     cfg = bench.build_config("kitchen-mkbl", "default")
     # The preset's skill model standardises actions, so the untrained model needs both the
     # observation and the action statistics (the benchmark once failed here).
