@@ -7,7 +7,7 @@ Office-like).
         [--clean-actions] [--oracle-backoff random|home] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
-        [--previous-action] [--bc-seed N] [--policies label no_label]
+        [--previous-action] [--target-features] [--bc-seed N] [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
 same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -21,8 +21,12 @@ the demonstration's label at each step (or, with --label-every h, the majority l
 h-step segment, as a code is chosen per segment; or, with --label-timing progress|synced, labels
 timed by the policy's own completions, so that a policy slower than the demonstration is not told
 the next subtask before it has finished the current one: `EventLabels`). A code that carried
-the subtask should approach the labelled policy. Writes DIR/label_oracle.json (sizes, phase wall
-times, held-out action R^2, the closed-loop reports) and prints a summary.
+the subtask should approach the labelled policy. With --target-features (Office-like only) the
+labelled policy also reads its subtask's geometry, picked out of the observation by the label:
+the labelled cube's offset from the effector and its yaw relative to the gripper's (modulo the
+cube's quarter-turn symmetry), and the target's offset from the effector and from the cube.
+Writes DIR/label_oracle.json (sizes, phase wall times, held-out action R^2, the closed-loop
+reports) and prints a summary.
 """
 
 from __future__ import annotations
@@ -108,6 +112,12 @@ def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: arg
             losses.append(running / 1000)
             running = 0.0
     return policy.eval(), losses
+
+
+def label_index(one_hot: np.ndarray) -> np.ndarray:
+    """The inverse of `label_one_hot`: (T,) labels in -1..S-1 (the last column is idle, -1)."""
+    idx = one_hot.argmax(1)
+    return np.where(idx == one_hot.shape[1] - 1, -1, idx)
 
 
 def window_labels(labels: np.ndarray, every: int) -> np.ndarray:
@@ -205,6 +215,41 @@ class EventLabels:
         return out
 
 
+def office_target_features(obs: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(T, 12) per step, for its Office-like subtask label (-1: zeros): the labelled cube minus
+    the effector, cos / sin of 4x and the folded value of the cube's yaw minus the gripper's,
+    the target minus the effector and minus the cube (put: the container's centre; stack: one
+    cube height above the other cube; take: the cube itself, its random spot being unobserved)."""
+    from skilltree.envs.cube import CONTAINERS, OBJECT_FEATURES
+    from skilltree.envs.manipspace import ROBOT_FEATURES
+    from skilltree.subtasks import CUBE_SUBTASKS, CUBES
+
+    eff_at = ROBOT_FEATURES.index("effector_x")
+    eff = obs[:, eff_at:eff_at + 3]
+    eff_yaw = np.arctan2(obs[:, ROBOT_FEATURES.index("effector_yaw_sin")],
+                         obs[:, ROBOT_FEATURES.index("effector_yaw_cos")])
+    per_cube = len(OBJECT_FEATURES) // len(CUBES)
+    out = np.zeros((len(obs), 12), dtype=np.float32)
+    for s in np.unique(labels[labels >= 0]):
+        rows, words = labels == s, CUBE_SUBTASKS[s].split()
+        at = len(ROBOT_FEATURES) + per_cube * CUBES.index(words[2])
+        cube = obs[rows, at:at + 3]
+        w, x, y, z = obs[rows, at + 3:at + 7].T
+        turn = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) - eff_yaw[rows]
+        if words[0] == "put":
+            target = np.broadcast_to(np.array([*CONTAINERS[words[-1]], 0.02]), cube.shape)
+        elif words[0] == "stack":
+            other = len(ROBOT_FEATURES) + per_cube * CUBES.index(words[-1])
+            target = obs[rows, other:other + 3] + np.array([0.0, 0.0, 0.04])
+        else:
+            target = cube
+        out[rows] = np.concatenate([
+            cube - eff[rows], np.cos(4 * turn)[:, None], np.sin(4 * turn)[:, None],
+            ((turn + np.pi / 4) % (np.pi / 2) - np.pi / 4)[:, None], target - eff[rows],
+            target - cube], axis=1)
+    return out
+
+
 def with_previous_action(ep: Episode) -> np.ndarray:
     """(T, obs + act) each step's observation and the action executed before it (zeros at the
     first step): the input of a policy that sees its own last action."""
@@ -282,6 +327,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         help="give the policies the action executed at the step before (in "
                              "closed loop their own): a trace of the demonstrator's hidden "
                              "reference")
+    parser.add_argument("--target-features", action="store_true",
+                        help="Office-like only: the labelled policy also reads the labelled "
+                             "cube's and target's offsets (office_target_features)")
     parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
                         default=["label", "no_label"], help="which policies to fit and score")
     parser.add_argument("--seed", type=int, default=0, help="seed of the split and the envs")
@@ -315,6 +363,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     demos = held_out[: args.demos] if args.demos is not None else held_out
     obs, act, lab = steps_of(train, s, args.previous_action)
     v_obs, v_act, v_lab = steps_of(held_out, s, args.previous_action)
+    if args.target_features:
+        if preset.family != "office" or args.previous_action or "no_label" in args.policies:
+            raise SystemExit("--target-features: --env office, --policies label, and no "
+                             "--previous-action")
+        obs = np.concatenate([obs, office_target_features(obs, label_index(lab))], axis=1)
+        v_obs = np.concatenate([v_obs, office_target_features(v_obs, label_index(v_lab))], axis=1)
 
     policies: dict[str, BCPolicy] = {}
     result: dict[str, Any] = {
@@ -335,6 +389,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "label_every": args.label_every,
         "label_timing": args.label_timing,
         "previous_action": args.previous_action,
+        "target_features": args.target_features,
         "action_r2": {}, "train_loss_per_1000": {}, "closed_loop": {},
     }
     with torch_threads(1):
@@ -367,6 +422,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
                 extra = torch.from_numpy(told(t, rows)) if name == "label" else None
                 x = np.asarray(obs_now, dtype=np.float32)
+                if args.target_features:
+                    x = np.concatenate([x, office_target_features(x, label_index(told(t, rows)))],
+                                       axis=1)
                 if args.previous_action:
                     if t == 0:
                         last[rows] = 0.0

@@ -5,6 +5,7 @@ each completion event until the policy's env reports that subtask done (`synced`
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from skilltree.data.episode import Episode
 from tests.benchmark_scripts import load_benchmark
@@ -104,3 +105,34 @@ def test_previous_action_input_is_the_executed_action_one_step_before():
     np.testing.assert_array_equal(label_oracle.with_previous_action(ep)[:, 2], [0, -5, -6])
     obs, act, lab = label_oracle.steps_of([ep, ep], S, previous_action=True)
     assert obs.shape == (6, 3) and act.shape == (6, 1) and lab.shape == (6, S + 1)
+
+
+def test_office_target_features_pick_the_labelled_cube_and_its_target():
+    pytest.importorskip("ogbench")
+    from skilltree.envs.manipspace import ROBOT_FEATURES
+    from skilltree.subtasks import CUBE_SUBTASKS
+
+    obs = np.zeros((3, len(ROBOT_FEATURES) + 21), np.float32)
+    eff = ROBOT_FEATURES.index("effector_x")
+    obs[:, eff:eff + 3] = [0.1, 0.2, 0.3]
+    obs[:, ROBOT_FEATURES.index("effector_yaw_cos")] = 1.0  # gripper yaw 0
+    a, b = len(ROBOT_FEATURES), len(ROBOT_FEATURES) + 7
+    obs[:, a:a + 7] = [0.3, -0.1, 0.02, 1.0, 0.0, 0.0, 0.0]  # cube A, yaw 0
+    half = np.radians(120) / 2  # cube B at yaw 120 deg: 30 deg past a quarter turn
+    obs[:, b:b + 7] = [0.4, 0.0, 0.02, np.cos(half), 0.0, 0.0, np.sin(half)]
+    labels = np.array([CUBE_SUBTASKS.index("put cube B in container C"),
+                       CUBE_SUBTASKS.index("stack cube B on cube A"), -1])
+    f = label_oracle.office_target_features(obs, labels)
+    np.testing.assert_allclose(f[0, :3], [0.3, -0.2, -0.28], atol=1e-6)  # cube B - effector
+    np.testing.assert_allclose(f[0, 3:6], [np.cos(np.radians(480)), np.sin(np.radians(480)),
+                                           np.radians(30)], atol=1e-5)
+    np.testing.assert_allclose(f[0, 6:9], [0.43, -0.05, -0.28], atol=1e-6)  # container C
+    np.testing.assert_allclose(f[0, 9:], [0.13, 0.15, 0.0], atol=1e-6)
+    np.testing.assert_allclose(f[1, 6:9], [0.2, -0.3, -0.24], atol=1e-6)  # on top of cube A
+    assert not f[2].any()  # idle
+
+
+def test_label_index_inverts_the_one_hot():
+    labels = np.array([2, -1, 0, 1])
+    np.testing.assert_array_equal(label_oracle.label_index(label_oracle.label_one_hot(labels, S)),
+                                  labels)
