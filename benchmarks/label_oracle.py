@@ -7,7 +7,8 @@ Office-like).
         [--clean-actions] [--oracle-backoff random|home] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
-        [--previous-action] [--target-features] [--bc-seed N] [--policies label no_label]
+        [--previous-action] [--target-features] [--label-input concat|gated] [--bc-seed N]
+        [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
 same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -71,17 +72,32 @@ def label_one_hot(labels: np.ndarray, num_subtasks: int) -> np.ndarray:
 
 
 class BCPolicy(torch.nn.Module):
-    """tanh(MLP([normalised obs, optional label one-hot])): a deterministic BC policy."""
+    """tanh(MLP([normalised obs, optional label one-hot])): a deterministic BC policy. With
+    `gated`, the one-hot instead picks the first layer's weights (one per label): a label that
+    selects which features matter, as an object's identity does, is then a linear choice."""
 
     def __init__(self, normalizer: ObsNormalizer, extra_dim: int, act_dim: int, hidden: int,
-                 layers: int):
+                 layers: int, gated: bool = False):
         super().__init__()
         self.normalizer = normalizer
-        self.net = mlp(normalizer.mean.shape[0] + extra_dim, hidden, layers, act_dim)
+        obs_dim = normalizer.mean.shape[0]
+        self.gated = gated and extra_dim > 0
+        if self.gated:
+            self.first_w = torch.nn.Parameter(
+                torch.randn(extra_dim, obs_dim, hidden) / np.sqrt(obs_dim))
+            self.first_b = torch.nn.Parameter(torch.zeros(extra_dim, hidden))
+            self.net = torch.nn.Sequential(torch.nn.ReLU(), mlp(hidden, hidden, layers - 1,
+                                                                act_dim))
+        else:
+            self.net = mlp(obs_dim + extra_dim, hidden, layers, act_dim)
 
     def forward(self, obs: np.ndarray | torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
         x = self.normalizer(obs)
-        if extra is not None:
+        if self.gated:
+            assert extra is not None
+            label = extra.argmax(-1)  # a one-hot: pick its label's weights
+            x = torch.bmm(x.unsqueeze(1), self.first_w[label]).squeeze(1) + self.first_b[label]
+        elif extra is not None:
             x = torch.cat([x, extra], dim=-1)
         return torch.tanh(self.net(x))
 
@@ -92,8 +108,8 @@ def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: arg
     torch.manual_seed(args.bc_seed)
     normalizer = ObsNormalizer(obs.shape[1]).fit(obs)
     policy = BCPolicy(normalizer, 0 if extra is None else extra.shape[1], act.shape[1],
-                      args.hidden, args.layers)
-    opt = torch.optim.Adam(policy.net.parameters(), lr=args.lr)
+                      args.hidden, args.layers, gated=args.label_input == "gated")
+    opt = torch.optim.Adam(policy.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=0.05 * args.lr)
     x = torch.from_numpy(obs)
     e = None if extra is None else torch.from_numpy(extra)
@@ -316,6 +332,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--hidden", type=int, default=256)
     parser.add_argument("--layers", type=int, default=2)
+    parser.add_argument("--label-input", choices=["concat", "gated"], default="concat",
+                        help="concat: the one-hot joins the observation; gated: it picks the "
+                             "first layer's weights (BCPolicy)")
     parser.add_argument("--label-every", type=int, default=1,
                         help="in closed loop, tell the labelled policy the majority label of "
                              "each segment of this many steps (default 1: every step's label)")
@@ -386,6 +405,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                   "demos_scored": len(demos)},
         "bc": {"hidden": args.hidden, "layers": args.layers, "steps": args.steps,
                "batch_size": args.batch_size, "lr": args.lr, "seed": args.bc_seed},
+        "label_input": args.label_input,
         "label_every": args.label_every,
         "label_timing": args.label_timing,
         "previous_action": args.previous_action,

@@ -136,3 +136,25 @@ def test_label_index_inverts_the_one_hot():
     labels = np.array([2, -1, 0, 1])
     np.testing.assert_array_equal(label_oracle.label_index(label_oracle.label_one_hot(labels, S)),
                                   labels)
+
+
+def test_gated_policy_reads_only_its_labels_first_layer():
+    import torch
+
+    from skilltree.baselines.spirl import ObsNormalizer
+
+    torch.manual_seed(0)
+    obs = np.random.default_rng(0).normal(size=(8, 5)).astype(np.float32)
+    policy = label_oracle.BCPolicy(ObsNormalizer(5).fit(obs), 3, 2, hidden=16, layers=2,
+                                   gated=True)
+    labels = torch.from_numpy(label_oracle.label_one_hot(np.array([0, 1] * 4), 2))
+    before = policy(obs, labels).detach()
+    with torch.no_grad():
+        policy.first_w[2] += 1.0  # the idle label's weights: no row here uses them
+        policy.first_b[2] += 1.0
+    torch.testing.assert_close(policy(obs, labels), before)
+    with torch.no_grad():
+        policy.first_w[1] += 1.0
+    after = policy(obs, labels).detach()
+    torch.testing.assert_close(after[0::2], before[0::2])  # label 0's rows unchanged
+    assert not torch.allclose(after[1::2], before[1::2])
