@@ -6,7 +6,8 @@ generator draws 2-4 distinct subtasks one at a time among those feasible in the 
 (`env.feasible_subtasks()`: e.g. a locked drawer cannot be opened, a cube under another cannot
 be picked), sets the target of the matching Markov oracle (`ogbench.manipspace.oracles.markov`:
 cube pick-and-place, button, drawer, window) from `env.oracle_target`, and runs it until the
-oracle reports done (it backs off to a random pose after the subtask) or its step budget ends.
+oracle reports done (it backs off to a random pose after the subtask, or to one home pose with
+`backoff="home"`) or its step budget ends.
 
 Variety per trajectory (`PlayStyle`): motion speed (the oracle's displacement and yaw commands
 scaled by 0.5-1.0), Gaussian action noise on them, idle pauses of 0-8 steps between subtasks and
@@ -25,6 +26,7 @@ import contextlib
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from ogbench.manipspace.oracles.markov.button_markov import ButtonMarkovOracle
@@ -49,6 +51,8 @@ ORACLE_MAX_STEPS = 160
 """Step budget of one oracle run (pick-and-place takes ~60-100 steps at full speed)."""
 DEFAULT_NOISE = 0.1
 """Standard deviation of the action noise at style noise 1 (OGBench's own data uses 0.1)."""
+Backoff = Literal["random", "home"]
+"""Where an oracle backs off to after its subtask (`collect.oracle_backoff`)."""
 HOME_POSE = (np.array([0.425, 0.0, 0.275]), 0.0)
 """The `home` back-off: effector position (the centre of OGBench's arm-sampling box) and yaw."""
 MAX_ATTEMPTS = 6
@@ -157,7 +161,7 @@ def _play_env(family: str, max_steps: int) -> ManipSpaceTaskEnv:
 def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
                      chain: Sequence[str] | None = None, max_steps: int | None = None,
                      start: dict | None = None, clean_actions: bool = False,
-                     backoff: str = "random") -> PlayResult:
+                     backoff: Backoff = "random") -> PlayResult:
     """Generate one play trajectory of `family`, fully from `seed`.
 
     `chain` fixes the subtasks (they must be feasible when their turn comes); by default 2-4
@@ -168,6 +172,8 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
     `backoff`: where an oracle goes after its subtask, `random` (OGBench's pose, drawn per
     subtask) or `home` (`HOME_POSE`); the random draw is made either way.
     """
+    if backoff not in ("random", "home"):
+        raise ValueError(f"backoff must be 'random' or 'home', got {backoff!r}")
     spec = FAMILIES[family]
     max_steps = spec.max_steps if max_steps is None else int(max_steps)
     rng = np.random.default_rng(seed)
@@ -287,7 +293,7 @@ def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
-def _play_worker(args: tuple[str, int, int, float, bool, bool, str]) -> PlayResult:
+def _play_worker(args: tuple[str, int, int, float, bool, bool, Backoff]) -> PlayResult:
     family, seed, index, noise, redraw, clean_actions, backoff = args
     for attempt in range(MAX_ATTEMPTS if redraw else 1):
         result = run_play_episode(family, episode_seed(seed, index, attempt), noise,
@@ -306,7 +312,7 @@ def generate_play_results(
     noise: float = DEFAULT_NOISE,
     redraw: bool = True,
     clean_actions: bool = False,
-    backoff: str = "random",
+    backoff: Backoff = "random",
 ) -> list[PlayResult]:
     """`run_play_episode` for episodes 0..num_episodes-1 in `workers` spawned processes,
     results in episode order (a script calling this with workers > 1 needs the usual
@@ -345,7 +351,7 @@ def generate_scene_play_episodes(num_episodes: int, seed: int, workers: int = 2,
                                  progress: bool | Callable[[int], None] = False,
                                  noise: float = DEFAULT_NOISE,
                                  clean_actions: bool = False,
-                                 backoff: str = "random") -> list[Episode]:
+                                 backoff: Backoff = "random") -> list[Episode]:
     """CALVIN-like play data on `Scene-v0` (see the module docstring)."""
     return _episodes(generate_play_results("scene", num_episodes, seed, workers, progress, noise,
                                            clean_actions=clean_actions, backoff=backoff))
@@ -355,7 +361,7 @@ def generate_cube_play_episodes(num_episodes: int, seed: int, workers: int = 2,
                                 progress: bool | Callable[[int], None] = False,
                                 noise: float = DEFAULT_NOISE,
                                 clean_actions: bool = False,
-                                backoff: str = "random") -> list[Episode]:
+                                backoff: Backoff = "random") -> list[Episode]:
     """Office-like play data on `Cube-v0` (see the module docstring)."""
     return _episodes(generate_play_results("cube", num_episodes, seed, workers, progress, noise,
                                            clean_actions=clean_actions, backoff=backoff))
