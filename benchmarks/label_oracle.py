@@ -238,24 +238,26 @@ def office_target_features(obs: np.ndarray, labels: np.ndarray) -> np.ndarray:
     cube height above the other cube; take: the cube itself, its random spot being unobserved)."""
     from skilltree.envs.cube import CONTAINERS, OBJECT_FEATURES
     from skilltree.envs.manipspace import ROBOT_FEATURES
-    from skilltree.subtasks import CUBE_SUBTASKS, CUBES
+    from skilltree.subtasks import CUBE_SUBTASKS
 
     eff_at = ROBOT_FEATURES.index("effector_x")
     eff = obs[:, eff_at:eff_at + 3]
     eff_yaw = np.arctan2(obs[:, ROBOT_FEATURES.index("effector_yaw_sin")],
                          obs[:, ROBOT_FEATURES.index("effector_yaw_cos")])
-    per_cube = len(OBJECT_FEATURES) // len(CUBES)
+    def column(cube: str) -> int:
+        return len(ROBOT_FEATURES) + OBJECT_FEATURES.index(f"cube_{cube.lower()}_x")
+
     out = np.zeros((len(obs), 12), dtype=np.float32)
     for s in np.unique(labels[labels >= 0]):
         rows, words = labels == s, CUBE_SUBTASKS[s].split()
-        at = len(ROBOT_FEATURES) + per_cube * CUBES.index(words[2])
+        at = column(words[2])
         cube = obs[rows, at:at + 3]
         w, x, y, z = obs[rows, at + 3:at + 7].T
         turn = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) - eff_yaw[rows]
         if words[0] == "put":
             target = np.broadcast_to(np.array([*CONTAINERS[words[-1]], 0.02]), cube.shape)
         elif words[0] == "stack":
-            other = len(ROBOT_FEATURES) + per_cube * CUBES.index(words[-1])
+            other = column(words[-1])
             target = obs[rows, other:other + 3] + np.array([0.0, 0.0, 0.04])
         else:
             target = cube
@@ -440,11 +442,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 return labels[rows, t] if timed is None else timed.label(t, rows)
 
             def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
-                extra = torch.from_numpy(told(t, rows)) if name == "label" else None
+                label = told(t, rows) if name == "label" else None
+                extra = None if label is None else torch.from_numpy(label)
                 x = np.asarray(obs_now, dtype=np.float32)
                 if args.target_features:
-                    x = np.concatenate([x, office_target_features(x, label_index(told(t, rows)))],
-                                       axis=1)
+                    x = np.concatenate([x, office_target_features(x, label_index(label))], axis=1)
                 if args.previous_action:
                     if t == 0:
                         last[rows] = 0.0

@@ -23,14 +23,13 @@ from typing import Any
 import numpy as np
 
 from skilltree.config.presets import PRESETS
+from skilltree.envs.cube import OBJECT_FEATURES
 from skilltree.envs.factory import load_play_data
 from skilltree.envs.manipspace import ROBOT_FEATURES
 from skilltree.io import write_json
-from skilltree.subtasks import CUBES, FAMILY_SUBTASKS
+from skilltree.subtasks import FAMILY_SUBTASKS
 
 EFFECTOR = ROBOT_FEATURES.index("effector_x")
-CUBE_FEATURES = 7
-"""Per cube: x, y, z and a quaternion."""
 
 
 def offsets(episodes: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -41,10 +40,10 @@ def offsets(episodes: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray
         obs, labels = ep.observations[:-1], ep.subtasks[: ep.length]
         done = np.asarray(ep.extras["subtask_done"], dtype=bool)
         for s in np.unique(labels[labels >= 0]):
-            cube = CUBES.index(names[s].split("cube ")[1][0])
+            cube = names[s].split()[2]  # "put cube B in ...", "take cube B out", "stack cube B on"
             first = int(done[:, s].argmax()) if done[:, s].any() else ep.length
             at = np.flatnonzero(labels == s)
-            base = len(ROBOT_FEATURES) + CUBE_FEATURES * cube
+            base = len(ROBOT_FEATURES) + OBJECT_FEATURES.index(f"cube_{cube.lower()}_x")
             rows.append(obs[at, base:base + 3] - obs[at, EFFECTOR:EFFECTOR + 3])
             acts.append(np.clip(ep.actions[at], -1.0, 1.0))
             before.append(at <= first)

@@ -37,8 +37,8 @@ def collect(
     from `config`'s (an error: reusing it would train on other data than asked for).
     """
     dataset_id = config.resolved_dataset_id(family)
-    if (problem := config.family_problem(family)) is not None:
-        raise SkillTreeError(problem)
+    if problems := config.family_problems(family):
+        raise SkillTreeError("; ".join(problems))
     root = Path(root) if root is not None else dataset_root()
     if not config.overwrite:
         try:
@@ -48,7 +48,7 @@ def collect(
         except SkillTreeError:
             pass  # an unreadable dataset under this id is regenerated
         else:
-            _check_reuse(config, family, dataset_id, ds.path, ds.metadata)
+            _check_reuse(config, dataset_id, ds.path, ds.metadata)
             return {"dataset_id": dataset_id, "path": str(ds.path), "episodes": len(ds.episodes),
                     "steps": ds.num_steps, "skipped": True}
 
@@ -61,20 +61,19 @@ def collect(
     raise SkillTreeError(f"no play-data generator for environment family '{family}'")
 
 
-def _check_reuse(config: CollectConfig, family: str, dataset_id: str, path: Path,
+def _check_reuse(config: CollectConfig, dataset_id: str, path: Path,
                  metadata: dict[str, Any]) -> None:
     """Raise if the dataset's recorded generation settings are not `config`'s. Settings a
     dataset does not record (written before they existed) are at their defaults."""
     stored = (metadata.get("skilltree") or {}).get("extra") or {}
+    # A family-specific setting is at its default elsewhere (`family_problems`), as is what a
+    # family's datasets do not record, so every setting can be compared.
     wanted: dict[str, Any] = {"generator_seed": config.seed, "demonstrator": config.demonstrator,
-                              "clean_actions": config.clean_actions}
+                              "clean_actions": config.clean_actions,
+                              "oracle_backoff": config.oracle_backoff}
     if config.noise is not None:
         wanted["noise"] = float(config.noise)
     defaults = {"demonstrator": "plan", "clean_actions": False, "oracle_backoff": "random"}
-    if family != "kitchen":
-        del wanted["demonstrator"]  # the other families have one demonstrator
-    if family in OGBENCH_PLAY:
-        wanted["oracle_backoff"] = config.oracle_backoff
     for key, value in wanted.items():
         have = stored.get(key, defaults.get(key, value))
         if have != value:

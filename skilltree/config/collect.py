@@ -43,15 +43,19 @@ class CollectConfig:
     overwrite: bool = False
     """Regenerate even if a complete dataset with this id exists."""
 
-    def family_problem(self, family: str) -> str | None:
-        """Why these settings cannot generate `family`'s data, or None."""
+    def family_problems(self, family: str) -> list[str]:
+        """Why these settings cannot generate `family`'s data (empty: they can)."""
+        problems = []
+        if self.demonstrator != "plan" and family != "kitchen":
+            problems.append(f"collect.demonstrator={self.demonstrator} is for Franka Kitchen "
+                            f"only; {family} has one demonstrator")
         if self.clean_actions and family == "minikitchen":
-            return ("collect.clean_actions is for the MuJoCo families (kitchen, calvin, office); "
-                    "MiniKitchen's demonstrator records the actions it executes")
+            problems.append("collect.clean_actions is for the MuJoCo families (kitchen, calvin, "
+                            "office); MiniKitchen's demonstrator records the actions it executes")
         if self.oracle_backoff != "random" and family not in ("calvin", "office"):
-            return (f"collect.oracle_backoff is for the OGBench families (calvin, office); the "
-                    f"{family} demonstrator has no such setting")
-        return None
+            problems.append(f"collect.oracle_backoff is for the OGBench families (calvin, "
+                            f"office); the {family} demonstrator has no such setting")
+        return problems
 
     def resolved_workers(self) -> int:
         if self.workers is None:

@@ -376,11 +376,7 @@ def config_problems(cfg: Config) -> list[str]:
     if cfg.baselines.bc_sac.sac.prior_mix != 0:
         problems.append("baselines.bc_sac.sac.prior_mix must be 0: BC+SAC has no skill prior "
                         f"to explore with, got {cfg.baselines.bc_sac.sac.prior_mix}")
-    if cfg.collect.demonstrator != "plan" and cfg.preset.family != "kitchen":
-        problems.append(f"collect.demonstrator={cfg.collect.demonstrator} is for Franka Kitchen "
-                        f"only; {cfg.preset.family} has one demonstrator")
-    if (problem := cfg.collect.family_problem(cfg.preset.family)) is not None:
-        problems.append(problem)
+    problems += cfg.collect.family_problems(cfg.preset.family)
     p, t = cfg.pretrain, cfg.train
     if p.num_skills < 2:
         problems.append(f"pretrain.num_skills (K) must be >= 2, got {p.num_skills}")

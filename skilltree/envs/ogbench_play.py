@@ -26,7 +26,7 @@ import contextlib
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from ogbench.manipspace.oracles.markov.button_markov import ButtonMarkovOracle
@@ -172,8 +172,8 @@ def run_play_episode(family: str, seed: int, noise: float = DEFAULT_NOISE,
     `backoff`: where an oracle goes after its subtask, `random` (OGBench's pose, drawn per
     subtask) or `home` (`HOME_POSE`); the random draw is made either way.
     """
-    if backoff not in ("random", "home"):
-        raise ValueError(f"backoff must be 'random' or 'home', got {backoff!r}")
+    if backoff not in get_args(Backoff):
+        raise ValueError(f"backoff must be one of {get_args(Backoff)}, got {backoff!r}")
     spec = FAMILIES[family]
     max_steps = spec.max_steps if max_steps is None else int(max_steps)
     rng = np.random.default_rng(seed)

@@ -7,6 +7,7 @@ import pytest
 
 pytest.importorskip("gymnasium_robotics")
 
+from skilltree.collect import collect  # noqa: E402
 from skilltree.config.collect import CollectConfig  # noqa: E402
 from skilltree.config.run import build_config, config_problems  # noqa: E402
 from skilltree.envs.franka import (  # noqa: E402
@@ -19,6 +20,7 @@ from skilltree.envs.franka import (  # noqa: E402
 )
 from skilltree.envs.franka.feedback import SUBTASK_BUDGET  # noqa: E402
 from skilltree.envs.kitchen import SUBTASKS, FrankaKitchenEnv  # noqa: E402
+from skilltree.errors import SkillTreeError  # noqa: E402
 
 
 def _record(chain, style, steps, seed=0):
@@ -117,3 +119,7 @@ def test_demonstrator_option_names_the_dataset_and_is_kitchen_only():
                for p in config_problems(cfg))
     kitchen = build_config("kitchen-mkbl", file_overrides=feedback)
     assert not any("demonstrator" in p for p in config_problems(kitchen))
+    # The library refuses it too, before writing data under a `-feedback` id it did not make.
+    with pytest.raises(SkillTreeError, match="collect.demonstrator=feedback is for Franka "
+                                             "Kitchen only; minikitchen has one demonstrator"):
+        collect(fb, "minikitchen", progress=False)
