@@ -7,8 +7,8 @@ Office-like).
         [--clean-actions] [--oracle-backoff random|home] [--train-episodes N]
         [--demos N] [--steps N]
         [--batch-size N] [--lr LR] [--label-every H] [--label-timing clock|progress|synced]
-        [--previous-action] [--target-features] [--label-input concat|gated] [--bc-seed N]
-        [--policies label no_label]
+        [--previous-action] [--relational-features] [--target-features]
+        [--label-input concat|gated|bilinear] [--bc-seed N] [--policies label no_label]
 
 The play data is the project's own (`skilltree collect --env ENV`, reused when a dataset with the
 same id exists under the dataset root). Whole trajectories are split as Stage 1 splits
@@ -26,8 +26,10 @@ the subtask should approach the labelled policy. With --target-features (Office-
 labelled policy also reads its subtask's geometry, picked out of the observation by the label:
 the labelled cube's offset from the effector and its yaw relative to the gripper's (modulo the
 cube's quarter-turn symmetry), and the target's offset from the effector and from the cube.
-Writes DIR/label_oracle.json (sizes, phase wall times, held-out action R^2, the closed-loop
-reports) and prints a summary.
+With --relational-features (Office-like only) every policy also reads the same geometry for
+every cube, container and pair of cubes, unselected (`skilltree.envs.cube.relational_features`):
+what a skill decoder could read without being told the subtask. Writes DIR/label_oracle.json
+(sizes, phase wall times, held-out action R^2, the closed-loop reports) and prints a summary.
 """
 
 from __future__ import annotations
@@ -74,15 +76,23 @@ def label_one_hot(labels: np.ndarray, num_subtasks: int) -> np.ndarray:
 class BCPolicy(torch.nn.Module):
     """tanh(MLP([normalised obs, optional label one-hot])): a deterministic BC policy. With
     `gated`, the one-hot instead picks the first layer's weights (one per label): a label that
-    selects which features matter, as an object's identity does, is then a linear choice."""
+    selects which features matter, as an object's identity does, is then a linear choice. With
+    `bilinear`, the first layer reads the concatenation plus the label's own (zero-initialised)
+    linear map of the observation (`skilltree.models.decoder.SkillDecoder`'s bilinear input)."""
 
     def __init__(self, normalizer: ObsNormalizer, extra_dim: int, act_dim: int, hidden: int,
-                 layers: int, gated: bool = False):
+                 layers: int, gated: bool = False, bilinear: bool = False):
         super().__init__()
         self.normalizer = normalizer
         obs_dim = normalizer.mean.shape[0]
         self.gated = gated and extra_dim > 0
-        if self.gated:
+        self.bilinear = bilinear and extra_dim > 0
+        if self.bilinear:
+            self.first = torch.nn.Linear(obs_dim + extra_dim, hidden)
+            self.first_w = torch.nn.Parameter(torch.zeros(extra_dim, obs_dim, hidden))
+            self.net = torch.nn.Sequential(torch.nn.ReLU(), mlp(hidden, hidden, layers - 1,
+                                                                act_dim))
+        elif self.gated:
             self.first_w = torch.nn.Parameter(
                 torch.randn(extra_dim, obs_dim, hidden) / np.sqrt(obs_dim))
             self.first_b = torch.nn.Parameter(torch.zeros(extra_dim, hidden))
@@ -93,7 +103,11 @@ class BCPolicy(torch.nn.Module):
 
     def forward(self, obs: np.ndarray | torch.Tensor, extra: torch.Tensor | None) -> torch.Tensor:
         x = self.normalizer(obs)
-        if self.gated:
+        if self.bilinear:
+            assert extra is not None
+            x = self.first(torch.cat([x, extra], dim=-1)) + torch.einsum(
+                "bl,loh,bo->bh", extra, self.first_w, x)
+        elif self.gated:
             assert extra is not None
             label = extra.argmax(-1)  # a one-hot: pick its label's weights
             x = torch.bmm(x.unsqueeze(1), self.first_w[label]).squeeze(1) + self.first_b[label]
@@ -108,7 +122,8 @@ def fit_bc(obs: np.ndarray, act: np.ndarray, extra: np.ndarray | None, args: arg
     torch.manual_seed(args.bc_seed)
     normalizer = ObsNormalizer(obs.shape[1]).fit(obs)
     policy = BCPolicy(normalizer, 0 if extra is None else extra.shape[1], act.shape[1],
-                      args.hidden, args.layers, gated=args.label_input == "gated")
+                      args.hidden, args.layers, gated=args.label_input == "gated",
+                      bilinear=args.label_input == "bilinear")
     opt = torch.optim.Adam(policy.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps, eta_min=0.05 * args.lr)
     x = torch.from_numpy(obs)
@@ -235,36 +250,28 @@ def office_target_features(obs: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """(T, 12) per step, for its Office-like subtask label (-1: zeros): the labelled cube minus
     the effector, cos / sin of 4x and the folded value of the cube's yaw minus the gripper's,
     the target minus the effector and minus the cube (put: the container's centre; stack: one
-    cube height above the other cube; take: the cube itself, its random spot being unobserved)."""
-    from skilltree.envs.cube import CONTAINERS, OBJECT_FEATURES
-    from skilltree.envs.manipspace import ROBOT_FEATURES
+    cube height above the other cube; take: the cube itself, its random spot being unobserved);
+    the label's selection of `cube.relational_features`."""
+    from skilltree.envs.cube import RELATIONAL_FEATURES, relational_features
     from skilltree.subtasks import CUBE_SUBTASKS
 
-    eff_at = ROBOT_FEATURES.index("effector_x")
-    eff = obs[:, eff_at:eff_at + 3]
-    eff_yaw = np.arctan2(obs[:, ROBOT_FEATURES.index("effector_yaw_sin")],
-                         obs[:, ROBOT_FEATURES.index("effector_yaw_cos")])
-    def column(cube: str) -> int:
-        return len(ROBOT_FEATURES) + OBJECT_FEATURES.index(f"cube_{cube.lower()}_x")
-
+    rel = relational_features(obs)
+    at = {name: i for i, name in enumerate(RELATIONAL_FEATURES)}
     out = np.zeros((len(obs), 12), dtype=np.float32)
     for s in np.unique(labels[labels >= 0]):
         rows, words = labels == s, CUBE_SUBTASKS[s].split()
-        at = column(words[2])
-        cube = obs[rows, at:at + 3]
-        w, x, y, z = obs[rows, at + 3:at + 7].T
-        turn = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) - eff_yaw[rows]
+        x = words[2].lower()
+        from_eff = rel[np.ix_(rows, [at[f"cube_{x}_from_effector_{a}"] for a in "xyz"])]
+        turn = rel[np.ix_(rows, [at[f"cube_{x}_turn{f}"] for f in ("_cos4", "_sin4", "")])]
         if words[0] == "put":
-            target = np.broadcast_to(np.array([*CONTAINERS[words[-1]], 0.02]), cube.shape)
+            to_target = rel[np.ix_(rows, [at[f"container_{words[-1].lower()}_from_cube_{x}_{a}"]
+                                          for a in "xyz"])]
         elif words[0] == "stack":
-            other = column(words[-1])
-            target = obs[rows, other:other + 3] + np.array([0.0, 0.0, 0.04])
+            to_target = rel[np.ix_(rows, [at[f"above_cube_{words[-1].lower()}_from_cube_{x}_{a}"]
+                                          for a in "xyz"])]
         else:
-            target = cube
-        out[rows] = np.concatenate([
-            cube - eff[rows], np.cos(4 * turn)[:, None], np.sin(4 * turn)[:, None],
-            ((turn + np.pi / 4) % (np.pi / 2) - np.pi / 4)[:, None], target - eff[rows],
-            target - cube], axis=1)
+            to_target = np.zeros_like(from_eff)
+        out[rows] = np.concatenate([from_eff, turn, to_target + from_eff, to_target], axis=1)
     return out
 
 
@@ -334,9 +341,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--hidden", type=int, default=256)
     parser.add_argument("--layers", type=int, default=2)
-    parser.add_argument("--label-input", choices=["concat", "gated"], default="concat",
+    parser.add_argument("--label-input", choices=["concat", "gated", "bilinear"],
+                        default="concat",
                         help="concat: the one-hot joins the observation; gated: it picks the "
-                             "first layer's weights (BCPolicy)")
+                             "first layer's weights; bilinear: both (BCPolicy)")
     parser.add_argument("--label-every", type=int, default=1,
                         help="in closed loop, tell the labelled policy the majority label of "
                              "each segment of this many steps (default 1: every step's label)")
@@ -351,6 +359,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--target-features", action="store_true",
                         help="Office-like only: the labelled policy also reads the labelled "
                              "cube's and target's offsets (office_target_features)")
+    parser.add_argument("--relational-features", action="store_true",
+                        help="Office-like only: every policy also reads the scene's "
+                             "label-free relational features (cube.relational_features)")
     parser.add_argument("--policies", nargs="+", choices=["label", "no_label"],
                         default=["label", "no_label"], help="which policies to fit and score")
     parser.add_argument("--seed", type=int, default=0, help="seed of the split and the envs")
@@ -384,12 +395,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     demos = held_out[: args.demos] if args.demos is not None else held_out
     obs, act, lab = steps_of(train, s, args.previous_action)
     v_obs, v_act, v_lab = steps_of(held_out, s, args.previous_action)
+    raw = obs.shape[1]
+    if args.relational_features:
+        if preset.family != "office" or args.previous_action:
+            raise SystemExit("--relational-features: --env office, and no --previous-action")
+        from skilltree.envs.cube import relational_features
+        obs = np.concatenate([obs, relational_features(obs)], axis=1)
+        v_obs = np.concatenate([v_obs, relational_features(v_obs)], axis=1)
     if args.target_features:
         if preset.family != "office" or args.previous_action or "no_label" in args.policies:
             raise SystemExit("--target-features: --env office, --policies label, and no "
                              "--previous-action")
-        obs = np.concatenate([obs, office_target_features(obs, label_index(lab))], axis=1)
-        v_obs = np.concatenate([v_obs, office_target_features(v_obs, label_index(v_lab))], axis=1)
+        obs = np.concatenate([obs, office_target_features(obs[:, :raw], label_index(lab))], axis=1)
+        v_obs = np.concatenate([v_obs, office_target_features(v_obs[:, :raw],
+                                                              label_index(v_lab))], axis=1)
 
     policies: dict[str, BCPolicy] = {}
     result: dict[str, Any] = {
@@ -412,6 +431,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "label_timing": args.label_timing,
         "previous_action": args.previous_action,
         "target_features": args.target_features,
+        "relational_features": args.relational_features,
         "action_r2": {}, "train_loss_per_1000": {}, "closed_loop": {},
     }
     with torch_threads(1):
@@ -444,9 +464,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             def run(obs_now: np.ndarray, t: int, rows: slice) -> np.ndarray:
                 label = told(t, rows) if name == "label" else None
                 extra = None if label is None else torch.from_numpy(label)
-                x = np.asarray(obs_now, dtype=np.float32)
+                raw = np.asarray(obs_now, dtype=np.float32)
+                x = raw
+                if args.relational_features:
+                    x = np.concatenate([x, relational_features(raw)], axis=1)
                 if args.target_features:
-                    x = np.concatenate([x, office_target_features(x, label_index(label))], axis=1)
+                    x = np.concatenate([x, office_target_features(raw, label_index(label))],
+                                       axis=1)
                 if args.previous_action:
                     if t == 0:
                         last[rows] = 0.0

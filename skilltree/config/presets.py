@@ -24,6 +24,10 @@ def for_every_baseline_sac(**settings: Any) -> dict[str, Any]:
     return {name: {"sac": dict(settings)} for name in ("spirl", "vq_spirl", "bc_sac")}
 
 
+RELATIONAL_FAMILIES: tuple[str, ...] = ("office",)
+"""Families whose envs have the 'relational' observation layout."""
+
+
 @dataclass(frozen=True)
 class EnvPreset:
     """What one `--env` value means."""
@@ -46,6 +50,10 @@ class EnvPreset:
     budget_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Per budget name, overrides applied on top of that budget for this preset only (a
     budget's episode counts cost far more on a slow simulator with long episodes)."""
+    obs_layout: str = "absolute"
+    """The observation layout every stage after collection reads: 'absolute', or
+    'relational' where the family has relational features (Office-like); play data is always
+    recorded in the absolute layout and extended on loading."""
 
 
 _MINIKITCHEN_COMMON: dict[str, Any] = {

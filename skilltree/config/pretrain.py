@@ -73,6 +73,11 @@ class PretrainConfig:
     feature names (e.g. `robot_*`); None = the whole state. Without the object states the
     decoder cannot tell from the state alone which object the arm is heading for, so the code
     has to carry it. The encoder and the prior always read the whole state."""
+    decoder_conditioning: Literal["concat", "bilinear"] = field(default="concat",
+                                                                metadata=OMIT_AT_DEFAULT)
+    """How the skill decoder reads the code: 'concat' (the paper: cat(state, code) into an
+    MLP) or 'bilinear' (also a code-dependent linear map of the state's decoder features, so a
+    code can choose which features drive the action; `skilltree.models.decoder`)."""
     dead_after: int = 100
     """A code not selected by any batch for this many consecutive steps is revived."""
     revive_noise: float = 0.05

@@ -26,7 +26,13 @@ from skilltree.config.collect import CollectConfig
 from skilltree.config.distill import DistillConfig
 from skilltree.config.evaluate import EvaluateConfig
 from skilltree.config.explain import ExplainConfig
-from skilltree.config.presets import EnvPreset, resolve_budget, resolve_preset, with_tasks
+from skilltree.config.presets import (
+    RELATIONAL_FAMILIES,
+    EnvPreset,
+    resolve_budget,
+    resolve_preset,
+    with_tasks,
+)
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.config.train import TrainConfig
 from skilltree.errors import SkillTreeError
@@ -48,6 +54,10 @@ class Config:
     default: the preset's task. Stage 1 does not depend on it, so skills are reused."""
     seed: int = 0
     """Seed of the learning stages; it replaces their own `seed` fields. The dataset has its own."""
+    obs_layout: Literal["absolute", "relational"] | None = None
+    """Observation layout of every stage after collection: 'absolute' (robot and object
+    states) or 'relational' (then per object its offsets from the gripper and from each
+    target; Office-like only); default: the preset's."""
     run_name: str | None = field(default=None, metadata=EXECUTION)
     """Run directory name under runs_root; default `<env>-seed<seed>` (+ `-<budget>`), with a
     custom task `<family>-<task>-seed<seed>`."""
@@ -94,6 +104,8 @@ class Config:
     def preset(self) -> EnvPreset:
         """The environment preset, with `tasks` (when given) as its evaluation task."""
         preset = resolve_preset(self.env)
+        if self.obs_layout is not None and self.obs_layout != preset.obs_layout:
+            preset = replace(preset, obs_layout=self.obs_layout)
         if self.tasks is None or tuple(self.tasks) == preset.tasks:
             return preset
         return with_tasks(preset, tuple(self.tasks))
@@ -120,6 +132,8 @@ class Config:
         parts: dict[str, Any] = {"dataset": self.dataset_ref()}
         if stage != "collect":
             parts["seed"] = self.seed
+            if self.preset.obs_layout != "absolute":  # absent otherwise: fingerprints unchanged
+                parts["obs_layout"] = self.preset.obs_layout
         if "train" in upto:
             parts["env"] = self.preset.name
             if self.preset.tasks != resolve_preset(self.env).tasks:
@@ -377,6 +391,12 @@ def config_problems(cfg: Config) -> list[str]:
         problems.append("baselines.bc_sac.sac.prior_mix must be 0: BC+SAC has no skill prior "
                         f"to explore with, got {cfg.baselines.bc_sac.sac.prior_mix}")
     problems += cfg.collect.family_problems(cfg.preset.family)
+    if cfg.preset.obs_layout not in ("absolute", "relational"):
+        problems.append(f"obs_layout must be 'absolute' or 'relational', "
+                        f"got {cfg.preset.obs_layout!r}")
+    elif cfg.preset.obs_layout == "relational" and cfg.preset.family not in RELATIONAL_FAMILIES:
+        problems.append(f"obs_layout=relational: the {cfg.preset.family} family has no "
+                        f"relational features (they exist for: {', '.join(RELATIONAL_FAMILIES)})")
     p, t = cfg.pretrain, cfg.train
     if p.num_skills < 2:
         problems.append(f"pretrain.num_skills (K) must be >= 2, got {p.num_skills}")

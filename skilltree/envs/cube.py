@@ -8,7 +8,10 @@ container features. Cubes start at random places and yaws in the near part of th
 (`START_REGION`, at least 7 cm apart), never in a container.
 
 Observation (39 named features): the 18 robot features of `skilltree.envs.manipspace`, then for
-each cube x, y, z and its quaternion w, x, y, z.
+each cube x, y, z and its quaternion w, x, y, z. With `obs_layout="relational"` 63 more follow
+(`RELATIONAL_FEATURES`): per cube its offset from the effector and its yaw relative to the
+gripper's, per cube and container, and per pair of cubes, the offset to that target; a
+policy no longer has to compute the geometry a subtask acts on from absolute poses.
 
 Atomic subtasks (18), each a change of the privileged state: put cube X in container K (9: the
 cube rests on the table with its centre within 3 cm of the pad's centre, and was not in that
@@ -30,7 +33,13 @@ import numpy as np
 from ogbench.manipspace import lie
 from ogbench.manipspace.envs.cube_env import CubeEnv
 
-from skilltree.envs.manipspace import BatchedTaskEnv, ManipSpaceTaskEnv, quat_yaw
+from skilltree.envs.manipspace import (
+    ROBOT_FEATURES,
+    BatchedTaskEnv,
+    ManipSpaceTaskEnv,
+    ObsLayout,
+    quat_yaw,
+)
 from skilltree.errors import SkillTreeError
 from skilltree.subtasks import CUBE_SUBTASKS, CUBES, OFFICE
 
@@ -57,6 +66,46 @@ OBJECT_FEATURES: tuple[str, ...] = tuple(
     f"cube_{x.lower()}_{f}" for x in CUBES for f in ("x", "y", "z", "qw", "qx", "qy", "qz")
 )
 START_KEYS = ("cube_positions", "cube_yaws")
+CUBE_HEIGHT = 0.04
+"""A stacked cube's centre is this far above the one below."""
+_AXES = ("x", "y", "z")
+_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in range(3) for j in range(3) if i != j)
+RELATIONAL_FEATURES: tuple[str, ...] = (
+    *(f"cube_{x.lower()}_from_effector_{a}" for x in CUBES for a in _AXES),
+    *(f"cube_{x.lower()}_turn{f}" for x in CUBES for f in ("_cos4", "_sin4", "")),
+    *(f"container_{k.lower()}_from_cube_{x.lower()}_{a}" for x in CUBES for k in CUBES
+      for a in _AXES),
+    *(f"above_cube_{CUBES[j].lower()}_from_cube_{CUBES[i].lower()}_{a}" for i, j in _PAIRS
+      for a in _AXES),
+)
+"""Names of `relational_features`: per cube its offset from the effector and its yaw relative
+to the gripper's (cos / sin of 4x, and folded into [-45, 45) degrees, the grasp's symmetry);
+per cube and container the container's centre minus the cube; per ordered pair of cubes the
+spot one cube height above the second minus the first."""
+
+
+def relational_features(obs: np.ndarray) -> np.ndarray:
+    """(T, 63) `RELATIONAL_FEATURES` of (T, 39) Office-like observations: the geometry each
+    subtask acts on (which cube, relative to the gripper and to its target), which the
+    absolute features leave a policy to compute, quaternion yaws included."""
+    obs = np.asarray(obs, dtype=np.float64)
+    eff_at = ROBOT_FEATURES.index("effector_x")
+    eff = obs[:, eff_at:eff_at + 3]
+    eff_yaw = np.arctan2(obs[:, ROBOT_FEATURES.index("effector_yaw_sin")],
+                         obs[:, ROBOT_FEATURES.index("effector_yaw_cos")])
+    base = len(ROBOT_FEATURES)
+    cubes = np.stack([obs[:, base + 7 * i:base + 7 * i + 3] for i in range(3)], axis=1)
+    turn = np.stack([quat_yaw(obs[:, base + 7 * i + 3:base + 7 * i + 7]) for i in range(3)],
+                    axis=1) - eff_yaw[:, None]
+    pads = np.array([[*CONTAINERS[k], 0.02] for k in CUBES])
+    above = cubes + np.array([0.0, 0.0, CUBE_HEIGHT])
+    return np.concatenate([
+        (cubes - eff[:, None]).reshape(len(obs), -1),
+        np.stack([np.cos(4 * turn), np.sin(4 * turn),
+                  (turn + np.pi / 4) % (np.pi / 2) - np.pi / 4], axis=2).reshape(len(obs), -1),
+        (pads[None, None] - cubes[:, :, None]).reshape(len(obs), -1),
+        np.concatenate([above[:, j] - cubes[:, i] for i, j in _PAIRS], axis=1),
+    ], axis=1).astype(np.float32)
 
 
 class _OfficeCubeSim(CubeEnv):
@@ -84,6 +133,7 @@ class CubeTaskEnv(ManipSpaceTaskEnv):
     DEFAULT_MAX_STEPS = OFFICE_HORIZON
     START_KEYS = START_KEYS
     FAMILY = "Cube"
+    RELATIONAL_FEATURES = RELATIONAL_FEATURES
 
     def _make_sim(self) -> CubeEnv:
         return _OfficeCubeSim(env_type="triple", ob_type="states", terminate_at_goal=False,
@@ -132,6 +182,14 @@ class CubeTaskEnv(ManipSpaceTaskEnv):
 
     def _object_bounds(self) -> tuple[list[float], list[float]]:
         return ([-5.0] * 3 + [-1.5] * 4) * 3, ([5.0] * 3 + [1.5] * 4) * 3
+
+    def relational(self, absolute: np.ndarray) -> np.ndarray:
+        return relational_features(absolute)
+
+    def _relational_bounds(self) -> tuple[list[float], list[float]]:
+        # offsets between points within 5 m of the origin; the folded turn within 45 degrees
+        low = [-10.0] * 9 + [-1.5, -1.5, -1.0] * 3 + [-10.0] * 45
+        return low, [-v for v in low]
 
     def _write_objects(self, qpos: np.ndarray, features: np.ndarray) -> dict[str, np.ndarray]:
         for i in range(3):
@@ -211,7 +269,7 @@ class CubeTaskEnv(ManipSpaceTaskEnv):
             target = self._free_spot(rng, pos, cube)
         elif name in STACK:
             other = CUBES.index(words[-1])
-            target, yaw = pos[other] + np.array([0.0, 0.0, 0.04]), float(yaws[other])
+            target, yaw = pos[other] + np.array([0.0, 0.0, CUBE_HEIGHT]), float(yaws[other])
         else:
             raise SkillTreeError(f"unknown Cube subtask {name!r}")
         return "cube", {
@@ -251,10 +309,11 @@ class BatchedCubeEnv(BatchedTaskEnv):
 
     def __init__(self, num_envs: int, tasks: Sequence[str] = OFFICE,
                  max_episode_steps: int = OFFICE_HORIZON, seed: int | None = None,
-                 start: Mapping[str, Any] | None = None):
+                 start: Mapping[str, Any] | None = None, obs_layout: ObsLayout = "absolute"):
         tasks = tuple(tasks)
         super().__init__(
-            lambda: CubeTaskEnv(tasks, max_episode_steps=max_episode_steps, start=start),
+            lambda: CubeTaskEnv(tasks, max_episode_steps=max_episode_steps, start=start,
+                                obs_layout=obs_layout),
             num_envs, seed,
         )
 

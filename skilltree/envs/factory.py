@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 from minari.serialization import deserialize_space
 
 from skilltree.config import Config
@@ -88,7 +89,8 @@ def env_builder(preset: EnvPreset, seed: int, play: bool = False,
     elif preset.family == "calvin":
         cls = _ogbench_module(preset, "scene").BatchedSceneEnv
     elif preset.family == "office":
-        cls = _ogbench_module(preset, "cube").BatchedCubeEnv
+        cls = partial(_ogbench_module(preset, "cube").BatchedCubeEnv,
+                      obs_layout=preset.obs_layout)
     else:
         raise SkillTreeError(f"no batched environment for family '{preset.family}'")
     return partial(cls, tasks=tasks, max_episode_steps=steps, seed=seed), seeding
@@ -102,8 +104,12 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
     `load_dataset` takes by default) is converted to the env's named 39-feature layout (robot
     qpos, robot qvel, object qpos: its first 39 values) with those feature names, so such data
     trains with no conversion step. Data already in the named layout (`skilltree collect`) is
-    returned as is; any other width is refused with the expected layouts.
+    returned as is; any other width is refused with the expected layouts. With
+    `obs_layout="relational"` the family's relational features are appended to data recorded
+    in the absolute layout (`_with_relational_features`).
     """
+    if preset.obs_layout == "relational":
+        return _with_relational_features(preset, data)
     if preset.family != "kitchen":
         return data
     kitchen = _kitchen_module(preset)
@@ -124,6 +130,29 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
     )
 
 
+def _with_relational_features(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
+    """Play data recorded in the absolute layout (as `skilltree collect` writes it) with the
+    family's relational features appended, computed from each step's observation."""
+    env = _play_env(preset)
+    try:
+        names, absolute = tuple(env.feature_names), env.absolute_dim
+        relational = env.relational
+    finally:
+        env.close()
+    dim = int(data.observation_dim)
+    if dim == len(names):
+        return data
+    if dim != absolute:
+        raise SkillTreeError(
+            f"dataset '{data.dataset_id}' has {dim}-dim observations; --env {preset.name} "
+            f"with obs_layout=relational reads the absolute layout ({absolute} features, as "
+            f"`skilltree collect` writes) or the relational one ({len(names)})")
+    episodes = [replace(ep, observations=np.concatenate(
+        [ep.observations, relational(ep.observations)], axis=1).astype(ep.observations.dtype))
+        for ep in data.episodes]
+    return replace(data, episodes=episodes, observation_dim=len(names), feature_names=names)
+
+
 def _play_env(preset: EnvPreset) -> Any:
     """One play env of the preset's family, in the layout the stages use."""
     if preset.family == "minikitchen":
@@ -133,7 +162,7 @@ def _play_env(preset: EnvPreset) -> Any:
     if preset.family == "calvin":
         return _ogbench_module(preset, "scene").SceneTaskEnv()
     if preset.family == "office":
-        return _ogbench_module(preset, "cube").CubeTaskEnv()
+        return _ogbench_module(preset, "cube").CubeTaskEnv(obs_layout=preset.obs_layout)
     raise SkillTreeError(f"no environment for family '{preset.family}'")
 
 
@@ -174,7 +203,8 @@ def make_render_env(preset: EnvPreset) -> Any:
     if preset.family == "calvin":
         return _ogbench_module(preset, "scene").SceneTaskEnv(render_mode="rgb_array")
     if preset.family == "office":
-        return _ogbench_module(preset, "cube").CubeTaskEnv(render_mode="rgb_array")
+        return _ogbench_module(preset, "cube").CubeTaskEnv(render_mode="rgb_array",
+                                                            obs_layout=preset.obs_layout)
     raise SkillTreeError(f"environment family '{preset.family}' is not rendered in 3-D "
                          f"(rendered: {', '.join(RENDERED_FAMILIES)})")
 

@@ -30,13 +30,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Literal, get_args
 
 import gymnasium
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from ogbench.manipspace import lie
 
 from skilltree.envs.looped import LoopedBatchEnv
 from skilltree.envs.sim_state import snapshot_qpos_qvel
@@ -63,6 +62,9 @@ ROBOT_FEATURES: tuple[str, ...] = (
 )
 """The 18 robot features every family's observation starts with."""
 ACTION_DIM = 5
+ObsLayout = Literal["absolute", "relational"]
+"""'absolute': robot and object states; 'relational': then the family's relational features
+(functions of those), which name the geometry a subtask acts on."""
 
 _UNSTABLE = {
     "BADQPOS": mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -74,9 +76,12 @@ _GRIPPER_TABLES: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 """Per family, (driver angles (G,), gripper joint angles (G, 8)) of a free-space closing."""
 
 
-def quat_yaw(wxyz: np.ndarray) -> float:
-    """Yaw (rotation about world z) of a unit quaternion, as OGBench reports it."""
-    return float(lie.SO3(wxyz=np.asarray(wxyz, dtype=np.float64)).compute_yaw_radians())
+def quat_yaw(wxyz: np.ndarray) -> np.ndarray:
+    """Yaw (rotation about world z) of unit quaternions, shape (..., 4) in w, x, y, z order,
+    by the formula of OGBench's `lie.SO3.compute_yaw_radians` (vectorised, for whole
+    observation arrays); shape (...)."""
+    w, x, y, z = np.moveaxis(np.asarray(wxyz, dtype=np.float64), -1, 0)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 class ManipSpaceTaskEnv(gymnasium.Env):
@@ -93,6 +98,9 @@ class ManipSpaceTaskEnv(gymnasium.Env):
     FAMILY = ""
     START_KEYS: tuple[str, ...] = ()
     """The object states a family's `start` may set."""
+    RELATIONAL_FEATURES: tuple[str, ...] = ()
+    """Names of the family's relational features (`obs_layout="relational"`; none: the
+    family has only the absolute layout)."""
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
@@ -101,9 +109,16 @@ class ManipSpaceTaskEnv(gymnasium.Env):
         max_episode_steps: int | None = None,
         start: Mapping[str, Any] | None = None,
         render_mode: str | None = None,
+        obs_layout: ObsLayout = "absolute",
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if obs_layout not in get_args(ObsLayout):
+            raise ValueError(f"obs_layout must be one of {list(get_args(ObsLayout))}, "
+                             f"got {obs_layout!r}")
+        if obs_layout == "relational" and not self.RELATIONAL_FEATURES:
+            raise SkillTreeError(f"the {self.FAMILY} family has no relational observation "
+                                 "layout (obs_layout='absolute')")
         steps = self.DEFAULT_MAX_STEPS if max_episode_steps is None else int(max_episode_steps)
         if steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {steps}")
@@ -113,7 +128,10 @@ class ManipSpaceTaskEnv(gymnasium.Env):
         self.max_episode_steps = steps
         self.start = self._validate_start(start)
         self.render_mode = render_mode
-        self.feature_names = (*ROBOT_FEATURES, *self.OBJECT_FEATURES)
+        self.obs_layout = obs_layout
+        self.absolute_dim = len(ROBOT_FEATURES) + len(self.OBJECT_FEATURES)
+        self.feature_names = (*ROBOT_FEATURES, *self.OBJECT_FEATURES,
+                              *(self.RELATIONAL_FEATURES if obs_layout == "relational" else ()))
         self._sim = self._make_sim()
         self._sim.reset(seed=0)  # compiles the MuJoCo model
         self.model: mujoco.MjModel = self._sim.model
@@ -167,6 +185,14 @@ class ManipSpaceTaskEnv(gymnasium.Env):
 
     def _predicates(self) -> tuple[np.ndarray, np.ndarray]:
         """(result (S,), precondition (S,)) bool for the current state."""
+        raise NotImplementedError
+
+    def relational(self, absolute: np.ndarray) -> np.ndarray:
+        """(N, len(RELATIONAL_FEATURES)) relational features of (N, `absolute_dim`)
+        observations in the absolute layout (family hook, for families that have them)."""
+        raise NotImplementedError
+
+    def _relational_bounds(self) -> tuple[list[float], list[float]]:
         raise NotImplementedError
 
     def _objects_out_of_bounds(self) -> str | None:
@@ -283,9 +309,11 @@ class ManipSpaceTaskEnv(gymnasium.Env):
     def reset_to_observation(self, obs: np.ndarray, seed: int | None = None) -> np.ndarray:
         """Reset to the state an observation describes; return its observation.
 
-        Robot joint angles and velocities and the object states come from the observation;
-        the gripper linkage from its closure (free-space closing table); object velocities are
-        zero. Task bookkeeping starts afresh from that state.
+        `obs` is in this env's layout or the absolute one (its leading features; relational
+        features are functions of them). Robot joint angles and velocities and the object
+        states come from the observation; the gripper linkage from its closure (free-space
+        closing table); object velocities are zero. Task bookkeeping starts afresh from that
+        state.
         """
         obs_new, _ = self.reset(seed=seed, options={"observation": obs})
         return obs_new
@@ -293,11 +321,12 @@ class ManipSpaceTaskEnv(gymnasium.Env):
     # -- internals -------------------------------------------------------------------------
     def _write_observation(self, obs: np.ndarray) -> None:
         obs = np.asarray(obs, dtype=np.float64).reshape(-1)
-        if obs.shape != self.observation_space.shape:
+        if obs.shape not in (self.observation_space.shape, (self.absolute_dim,)):
             raise ValueError(
-                f"expected a {self.FAMILY} observation of shape {self.observation_space.shape}, "
-                f"got {obs.shape}"
+                f"expected a {self.FAMILY} observation of shape {self.observation_space.shape}"
+                f" (or the absolute layout's ({self.absolute_dim},)), got {obs.shape}"
             )
+        obs = obs[:self.absolute_dim]
         if not np.all(np.isfinite(obs)):
             raise ValueError(f"non-finite {self.FAMILY} observation")
         driver, linkage = self._gripper_table()
@@ -355,6 +384,8 @@ class ManipSpaceTaskEnv(gymnasium.Env):
 
     def _observe(self) -> np.ndarray:
         obs = np.concatenate([self.robot_features(), self._object_features()]).astype(np.float32)
+        if self.obs_layout == "relational":
+            obs = np.concatenate([obs, self.relational(obs[None])[0]])
         low, high = self.observation_space.low, self.observation_space.high
         if np.any(obs < low) or np.any(obs > high):  # only a blown-up state leaves the bounds
             obs = np.clip(obs, low, high)
@@ -370,6 +401,9 @@ class ManipSpaceTaskEnv(gymnasium.Env):
         low = [*lo, *[-100.0] * 6, -5.0, -5.0, -5.0, -1.5, -1.5, -0.5]
         high = [*hi, *[100.0] * 6, 5.0, 5.0, 5.0, 1.5, 1.5, 1.5]
         obj_low, obj_high = self._object_bounds()
+        if self.obs_layout == "relational":
+            rel_low, rel_high = self._relational_bounds()
+            obj_low, obj_high = [*obj_low, *rel_low], [*obj_high, *rel_high]
         return (np.array([*low, *obj_low], dtype=np.float32),
                 np.array([*high, *obj_high], dtype=np.float32))
 

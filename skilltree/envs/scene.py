@@ -108,7 +108,7 @@ class SceneTaskEnv(ManipSpaceTaskEnv):
         return self._joint_qpos("object_joint_0")[:3].copy()
 
     def cube_yaw(self) -> float:
-        return quat_yaw(self._joint_qpos("object_joint_0")[3:])
+        return float(quat_yaw(self._joint_qpos("object_joint_0")[3:]))
 
     def drawer_pos(self) -> float:
         return float(self._joint_qpos("drawer_slide")[0])

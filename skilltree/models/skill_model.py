@@ -34,6 +34,7 @@ from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
 from skilltree.models import vq
+from skilltree.models.decoder import Conditioning, SkillDecoder
 from skilltree.models.features import feature_indices, match_features
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.tensorfiles import load_tensors, save_tensors
@@ -92,6 +93,9 @@ class SkillModelConfig:
     decoder_features: tuple[str, ...] | None = None
     """Names of the observation features the decoder reads, in observation order; None = all.
     The encoder and the prior always read the whole state."""
+    decoder_conditioning: Conditioning = "concat"
+    """How the decoder reads the code: 'concat' (the paper) or 'bilinear' (also a
+    code-dependent linear map of the state; `skilltree.models.decoder`)."""
 
     @classmethod
     def from_pretrain(cls, config: PretrainConfig, obs_dim: int, act_dim: int,
@@ -115,6 +119,7 @@ class SkillModelConfig:
             feature_names=None if feature_names is None else tuple(feature_names),
             decoder_features=None if config.decoder_features is None else match_features(
                 config.decoder_features, feature_names, "pretrain.decoder_features"),
+            decoder_conditioning=config.decoder_conditioning,
         )
 
     @classmethod
@@ -151,21 +156,15 @@ class SkillModelConfig:
         return feature_indices(self.decoder_features, self.feature_names or ())
 
 
-def decoder_input(obs_n: torch.Tensor, z: torch.Tensor, indices: list[int] | None
-                  ) -> torch.Tensor:
-    """The closed-loop decoder's input: the normalised state's decoder features (all of them
-    where `indices` is None, see `SkillModelConfig.decoder_obs_indices`) and the code z."""
-    if indices is not None:
-        obs_n = obs_n[..., indices]
-    return torch.cat([obs_n, torch.as_tensor(z, dtype=obs_n.dtype)], -1)
-
-
 def config_dict(config: Any) -> dict[str, Any]:
-    """A model config as written to its JSON file: `decoder_features` only when set, so a model
-    of the default architecture is written exactly as before the option existed."""
+    """A model config as written to its JSON file: `decoder_features` and
+    `decoder_conditioning` only when not at their defaults, so a model of the default
+    architecture is written exactly as before the options existed."""
     out = asdict(config)
     if out.get("decoder_features") is None:
         out.pop("decoder_features", None)
+    if out.get("decoder_conditioning") == "concat":
+        out.pop("decoder_conditioning", None)
     return out
 
 
@@ -247,16 +246,6 @@ def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
     return (((pred - target) / act_std) ** 2).mean()
 
 
-def _decoder_norm(kind: str, width: int) -> nn.Module:
-    if kind == "layer":
-        return nn.LayerNorm(width)
-    if kind == "batch":
-        return nn.BatchNorm1d(width)
-    if kind == "none":
-        return nn.Identity()
-    raise ValueError(f"decoder_norm must be 'layer', 'batch' or 'none', got {kind!r}")
-
-
 class _LSTMEncoder(nn.Module):
     """Per-step Linear, one LSTM layer, then Linear-LeakyReLU-Linear on the last step's output."""
 
@@ -324,18 +313,9 @@ class SkillModel(nn.Module):
                 -1.0 / c.num_skills, 1.0 / c.num_skills
             )
         )
-        self._decoder_obs = c.decoder_obs_indices()
-        layers: list[nn.Module] = []
-        width = (c.obs_dim if self._decoder_obs is None else len(self._decoder_obs)) + c.latent_dim
-        for _ in range(c.decoder_layers):
-            layers += [
-                nn.Linear(width, c.decoder_hidden),
-                _decoder_norm(c.decoder_norm, c.decoder_hidden),
-                nn.LeakyReLU(0.2),
-            ]
-            width = c.decoder_hidden
-        layers.append(nn.Linear(width, c.act_dim))
-        self.decoder = nn.Sequential(*layers)
+        self.decoder = SkillDecoder(c.obs_dim, c.latent_dim, c.act_dim, c.decoder_hidden,
+                                    c.decoder_layers, c.decoder_norm, c.decoder_obs_indices(),
+                                    c.decoder_conditioning)
         self.prior = SoftDecisionTree(
             c.obs_dim, c.num_skills, depth=c.prior_depth, feature_names=c.feature_names
         )
@@ -398,8 +378,7 @@ class SkillModel(nn.Module):
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """pi_l(s, z): (N, act_dim) actions in [-1, 1] from (N, obs_dim) raw states, (N, D) z
         (the decoder reads the state's `decoder_features` only)."""
-        return torch.tanh(self.decoder(decoder_input(self.normalize_obs(obs_raw), z,
-                                                     self._decoder_obs)))
+        return torch.tanh(self.decoder(self.normalize_obs(obs_raw), z))
 
     def prior_log_probs(self, obs_raw: torch.Tensor) -> torch.Tensor:
         """log p(k | s), (N, K), from raw states (normalised here, as the prior expects)."""

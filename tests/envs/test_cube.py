@@ -16,11 +16,14 @@ from skilltree.envs import CUBE_IDS  # noqa: E402
 from skilltree.envs.cube import (  # noqa: E402
     CONTAINERS,
     OFFICE,
+    RELATIONAL_FEATURES,
     SUBTASKS,
     BatchedCubeEnv,
     CubeTaskEnv,
+    relational_features,
     subtask_start,
 )
+from skilltree.envs.manipspace import ROBOT_FEATURES, quat_yaw  # noqa: E402
 from skilltree.envs.ogbench_play import run_play_episode  # noqa: E402
 from skilltree.errors import SkillTreeError  # noqa: E402
 
@@ -102,6 +105,47 @@ def test_take_out_and_stack_conditions(office_env):
     _, _, _, _, info = _move(env, "B", [0.32, 0.2, 0.06])
     assert info["subtask_done"]["stack cube B on cube C"]
     assert not info["subtask_done"]["stack cube C on cube B"]
+
+
+def test_quat_yaw_matches_ogbench_on_single_and_stacked_quaternions():
+    from ogbench.manipspace import lie
+
+    q = np.random.default_rng(0).normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    expected = [lie.SO3(wxyz=row).compute_yaw_radians() for row in q]
+    np.testing.assert_allclose(quat_yaw(q), expected, atol=1e-12)
+    assert quat_yaw(q[3]).shape == () and np.isclose(quat_yaw(q[3]), expected[3])
+
+
+def test_relational_features_against_hand_computed_offsets():
+    obs = np.zeros((1, len(ROBOT_FEATURES) + 21), np.float32)
+    eff = ROBOT_FEATURES.index("effector_x")
+    obs[0, eff:eff + 3] = [0.1, 0.2, 0.3]
+    yaw = np.radians(10)  # gripper yaw 10 deg
+    obs[0, ROBOT_FEATURES.index("effector_yaw_cos")] = np.cos(yaw)
+    obs[0, ROBOT_FEATURES.index("effector_yaw_sin")] = np.sin(yaw)
+    base = len(ROBOT_FEATURES)
+    half = np.radians(100) / 2  # cube A at yaw 100 deg: 90 deg past the gripper = 0 folded
+    obs[0, base:base + 7] = [0.3, -0.1, 0.02, np.cos(half), 0.0, 0.0, np.sin(half)]
+    half = np.radians(-30) / 2  # cube B at yaw -30 deg: -40 deg from the gripper
+    obs[0, base + 7:base + 14] = [0.4, 0.0, 0.02, np.cos(half), 0.0, 0.0, np.sin(half)]
+    obs[0, base + 14:base + 21] = [0.35, 0.1, 0.06, 1.0, 0.0, 0.0, 0.0]  # cube C, yaw 0
+    f = dict(zip(RELATIONAL_FEATURES, relational_features(obs)[0], strict=True))
+    assert len(RELATIONAL_FEATURES) == 63 == len(set(RELATIONAL_FEATURES))
+
+    def get(prefix):
+        return [f[f"{prefix}_{a}"] for a in "xyz"]
+    np.testing.assert_allclose(get("cube_b_from_effector"), [0.3, -0.2, -0.28], atol=1e-6)
+    np.testing.assert_allclose([f["cube_a_turn_cos4"], f["cube_a_turn_sin4"], f["cube_a_turn"]],
+                               [1.0, 0.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose([f["cube_b_turn_cos4"], f["cube_b_turn_sin4"], f["cube_b_turn"]],
+                               [np.cos(np.radians(-160)), np.sin(np.radians(-160)),
+                                np.radians(-40)], atol=1e-5)
+    np.testing.assert_allclose(f["cube_c_turn"], np.radians(-10), atol=1e-5)
+    np.testing.assert_allclose(get("container_c_from_cube_a"), [0.23, 0.25, 0.0], atol=1e-6)
+    np.testing.assert_allclose(get("container_a_from_cube_c"), [0.18, -0.25, -0.04], atol=1e-6)
+    np.testing.assert_allclose(get("above_cube_a_from_cube_b"), [-0.1, -0.1, 0.04], atol=1e-6)
+    np.testing.assert_allclose(get("above_cube_b_from_cube_c"), [0.05, -0.1, 0.0], atol=1e-6)
 
 
 def test_bad_start_is_a_clear_error():

@@ -29,6 +29,7 @@ from skilltree.config.baselines import SpirlConfig
 from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
+from skilltree.models.decoder import Conditioning
 from skilltree.models.features import match_features
 from skilltree.models.skill_model import (
     SkillModel,
@@ -36,7 +37,6 @@ from skilltree.models.skill_model import (
     add_action_statistics,
     config_dict,
     dataset_moments,
-    decoder_input,
     encoder_actions,
     fit_action_statistics,
     reconstruction_loss,
@@ -128,6 +128,8 @@ class SpirlModelConfig:
     """Observation feature names (kept for reports)."""
     decoder_features: tuple[str, ...] | None = None
     """Names of the observation features the decoder reads (None = all), as in Stage 1."""
+    decoder_conditioning: Conditioning = "concat"
+    """How the decoder reads the code, as in Stage 1."""
 
     @classmethod
     def from_configs(cls, pretrain: PretrainConfig, spirl: SpirlConfig, obs_dim: int,
@@ -141,7 +143,8 @@ class SpirlModelConfig:
                    feature_names=None if feature_names is None else tuple(feature_names),
                    decoder_features=None if pretrain.decoder_features is None else
                    match_features(pretrain.decoder_features, feature_names,
-                                  "pretrain.decoder_features"))
+                                  "pretrain.decoder_features"),
+                   decoder_conditioning=pretrain.decoder_conditioning)
 
     def skill_model_config(self, latent_dim: int) -> SkillModelConfig:
         """The Stage-1 config whose encoder/decoder modules this model reuses."""
@@ -151,6 +154,7 @@ class SpirlModelConfig:
             decoder_hidden=self.decoder_hidden, decoder_layers=self.decoder_layers,
             decoder_norm=self.decoder_norm, prior_depth=1, feature_names=self.feature_names,
             decoder_features=self.decoder_features,
+            decoder_conditioning=self.decoder_conditioning,
         )
 
 
@@ -174,7 +178,6 @@ class SpirlSkillModel(nn.Module):
         self.encoder = SkillModel(config.skill_model_config(2 * d)).encoder
         stage1 = config.skill_model_config(d)
         self.decoder = SkillModel(stage1).decoder
-        self._decoder_obs = stage1.decoder_obs_indices()
         self.prior = GaussianMLP(config.obs_dim, d, config.prior_hidden, config.prior_layers)
         self.normalizer = ObsNormalizer(config.obs_dim)
         add_action_statistics(self, config.act_dim, config.action_norm)
@@ -200,8 +203,7 @@ class SpirlSkillModel(nn.Module):
 
     def decode(self, obs_raw: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """pi_l(s, z): (N, act_dim) actions in [-1, 1] (same form as `SkillModel.decode`)."""
-        return torch.tanh(self.decoder(decoder_input(self.normalize_obs(obs_raw), z,
-                                                     self._decoder_obs)))
+        return torch.tanh(self.decoder(self.normalize_obs(obs_raw), z))
 
     def compute_losses(self, obs_win: torch.Tensor, act_win: torch.Tensor,
                        generator: torch.Generator) -> dict[str, torch.Tensor]:
