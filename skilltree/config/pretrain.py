@@ -78,6 +78,11 @@ class PretrainConfig:
     """How the skill decoder reads the code: 'concat' (the paper: cat(state, code) into an
     MLP) or 'bilinear' (also a code-dependent linear map of the state's decoder features, so a
     code can choose which features drive the action; `skilltree.models.decoder`)."""
+    decoder_slots: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
+    """The skill decoder also reads one object binding of the relational layout (an object's
+    offset from the gripper and a target's from the object; `skilltree.models.slots`), picked
+    by softmax attention from the code, so a skill can say which object and target it acts on
+    (`obs_layout=relational`)."""
     dead_after: int = 100
     """A code not selected by any batch for this many consecutive steps is revived."""
     revive_noise: float = 0.05

@@ -34,6 +34,7 @@ from skilltree.envs.parallel import EnvMaker, ParallelEnv
 from skilltree.envs.reset_seeding import PerEnvSeeding, ResetSeeding, StartObservationSeeding
 from skilltree.errors import SkillTreeError
 from skilltree.models.features import match_features
+from skilltree.models.slots import binding_slots
 
 
 def _kitchen_module(preset: EnvPreset) -> Any:
@@ -178,16 +179,20 @@ def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
 
 def check_feature_options(cfg: Config) -> None:
     """Refuse, before any work, a feature pattern (`pretrain.decoder_features`) that matches
-    none of the env's observation features; every dataset a stage reads has that layout."""
+    none of the env's observation features, and decoder slots (`pretrain.decoder_slots`) on an
+    observation without object bindings; every dataset a stage reads has the env's layout."""
     patterns = cfg.pretrain.decoder_features
-    if patterns is None:
+    if patterns is None and not cfg.pretrain.decoder_slots:
         return
     env = _play_env(cfg.preset)
     try:
         names = tuple(env.feature_names)
     finally:
         env.close()
-    match_features(patterns, names, "pretrain.decoder_features")
+    if patterns is not None:
+        match_features(patterns, names, "pretrain.decoder_features")
+    if cfg.pretrain.decoder_slots:
+        binding_slots(names, "pretrain.decoder_slots")
 
 
 RENDERED_FAMILIES = ("kitchen", "calvin", "office")

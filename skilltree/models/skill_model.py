@@ -36,6 +36,7 @@ from skilltree.io import read_json, write_json
 from skilltree.models import vq
 from skilltree.models.decoder import Conditioning, SkillDecoder
 from skilltree.models.features import feature_indices, match_features
+from skilltree.models.slots import binding_slots
 from skilltree.models.soft_tree import SoftDecisionTree
 from skilltree.tensorfiles import load_tensors, save_tensors
 
@@ -96,6 +97,9 @@ class SkillModelConfig:
     decoder_conditioning: Conditioning = "concat"
     """How the decoder reads the code: 'concat' (the paper) or 'bilinear' (also a
     code-dependent linear map of the state; `skilltree.models.decoder`)."""
+    decoder_slots: tuple[tuple[str, ...], ...] | None = None
+    """Feature names of the object bindings the decoder attends over, chosen by the code
+    (`skilltree.models.slots`); None = no attention."""
 
     @classmethod
     def from_pretrain(cls, config: PretrainConfig, obs_dim: int, act_dim: int,
@@ -120,6 +124,8 @@ class SkillModelConfig:
             decoder_features=None if config.decoder_features is None else match_features(
                 config.decoder_features, feature_names, "pretrain.decoder_features"),
             decoder_conditioning=config.decoder_conditioning,
+            decoder_slots=binding_slots(feature_names, "pretrain.decoder_slots")
+            if config.decoder_slots else None,
         )
 
     @classmethod
@@ -149,6 +155,12 @@ class SkillModelConfig:
             feature_indices(self.decoder_features, self.feature_names)
         return self
 
+    def decoder_slot_indices(self) -> list[list[int]] | None:
+        """Positions of each attention slot's features in the observation; None = no slots."""
+        if self.decoder_slots is None:
+            return None
+        return [feature_indices(slot, self.feature_names or ()) for slot in self.decoder_slots]
+
     def decoder_obs_indices(self) -> list[int] | None:
         """Positions of the decoder's features in the observation; None = all of them."""
         if self.decoder_features is None:
@@ -157,14 +169,16 @@ class SkillModelConfig:
 
 
 def config_dict(config: Any) -> dict[str, Any]:
-    """A model config as written to its JSON file: `decoder_features` and
-    `decoder_conditioning` only when not at their defaults, so a model of the default
+    """A model config as written to its JSON file: `decoder_features`, `decoder_conditioning`
+    and `decoder_slots` only when not at their defaults, so a model of the default
     architecture is written exactly as before the options existed."""
     out = asdict(config)
     if out.get("decoder_features") is None:
         out.pop("decoder_features", None)
     if out.get("decoder_conditioning") == "concat":
         out.pop("decoder_conditioning", None)
+    if out.get("decoder_slots", 0) is None:
+        out.pop("decoder_slots")
     return out
 
 
@@ -315,7 +329,7 @@ class SkillModel(nn.Module):
         )
         self.decoder = SkillDecoder(c.obs_dim, c.latent_dim, c.act_dim, c.decoder_hidden,
                                     c.decoder_layers, c.decoder_norm, c.decoder_obs_indices(),
-                                    c.decoder_conditioning)
+                                    c.decoder_conditioning, c.decoder_slot_indices())
         self.prior = SoftDecisionTree(
             c.obs_dim, c.num_skills, depth=c.prior_depth, feature_names=c.feature_names
         )
@@ -450,6 +464,8 @@ class SkillModel(nn.Module):
         for key in ("feature_names", "decoder_features"):
             if raw.get(key) is not None:
                 raw[key] = tuple(raw[key])
+        if raw.get("decoder_slots") is not None:
+            raw["decoder_slots"] = tuple(tuple(slot) for slot in raw["decoder_slots"])
         raw.setdefault("obs_clip", None)  # written before the clip existed: trained without it
         model = cls(SkillModelConfig(**raw))
         state = load_tensors(prefix + ".safetensors")

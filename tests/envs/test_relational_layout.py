@@ -52,6 +52,12 @@ def test_a_family_without_relational_features_refuses_the_layout():
                for p in config_problems(cfg))
 
 
+def test_decoder_slots_need_the_relational_layout(capsys):
+    assert main(["pretrain", "--env", "office", "--pretrain.decoder-slots", "--no-progress"]) != 0
+    assert "pretrain.decoder_slots: the observation has no object bindings" in (
+        capsys.readouterr().err)
+
+
 def test_the_layout_changes_the_fingerprint_of_every_stage_after_collection():
     plain, relational = build_config("office"), build_config(
         "office", file_overrides={"obs_layout": "relational"})

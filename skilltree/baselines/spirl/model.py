@@ -41,6 +41,7 @@ from skilltree.models.skill_model import (
     fit_action_statistics,
     reconstruction_loss,
 )
+from skilltree.models.slots import binding_slots
 from skilltree.rl.critic import mlp
 from skilltree.tensorfiles import load_tensors, save_tensors
 
@@ -130,6 +131,8 @@ class SpirlModelConfig:
     """Names of the observation features the decoder reads (None = all), as in Stage 1."""
     decoder_conditioning: Conditioning = "concat"
     """How the decoder reads the code, as in Stage 1."""
+    decoder_slots: tuple[tuple[str, ...], ...] | None = None
+    """The object bindings the decoder attends over (None = none), as in Stage 1."""
 
     @classmethod
     def from_configs(cls, pretrain: PretrainConfig, spirl: SpirlConfig, obs_dim: int,
@@ -144,7 +147,9 @@ class SpirlModelConfig:
                    decoder_features=None if pretrain.decoder_features is None else
                    match_features(pretrain.decoder_features, feature_names,
                                   "pretrain.decoder_features"),
-                   decoder_conditioning=pretrain.decoder_conditioning)
+                   decoder_conditioning=pretrain.decoder_conditioning,
+                   decoder_slots=binding_slots(feature_names, "pretrain.decoder_slots")
+                   if pretrain.decoder_slots else None)
 
     def skill_model_config(self, latent_dim: int) -> SkillModelConfig:
         """The Stage-1 config whose encoder/decoder modules this model reuses."""
@@ -155,6 +160,7 @@ class SpirlModelConfig:
             decoder_norm=self.decoder_norm, prior_depth=1, feature_names=self.feature_names,
             decoder_features=self.decoder_features,
             decoder_conditioning=self.decoder_conditioning,
+            decoder_slots=self.decoder_slots,
         )
 
 
@@ -242,6 +248,8 @@ class SpirlSkillModel(nn.Module):
         for key in ("feature_names", "decoder_features"):
             if raw.get(key) is not None:
                 raw[key] = tuple(raw[key])
+        if raw.get("decoder_slots") is not None:
+            raw["decoder_slots"] = tuple(tuple(slot) for slot in raw["decoder_slots"])
         model = cls(SpirlModelConfig(**raw))
         try:
             model.load_state_dict(load_tensors(f"{prefix}.safetensors"), strict=True)
