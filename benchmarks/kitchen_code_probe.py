@@ -42,6 +42,7 @@ from sklearn.preprocessing import StandardScaler  # noqa: E402
 from skilltree.config.run import config_from_dict  # noqa: E402
 from skilltree.data.episode import Episode  # noqa: E402
 from skilltree.data.windows import split_by_trajectory  # noqa: E402
+from skilltree.envs import ARM_ACTION_DIMS  # noqa: E402
 from skilltree.envs.factory import load_play_data  # noqa: E402
 from skilltree.io import read_json, write_json  # noqa: E402
 from skilltree.models import vq  # noqa: E402
@@ -51,13 +52,14 @@ from skilltree.runs import RunDir  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 
 
-def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int
+def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int, arm: int = 7
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """(B, h + 1, obs) states, (B, h, act) actions and (B,) majority expert label of every
     non-overlapping window t = 0, h, 2h, ... that is not idle throughout; and per window its
-    majority expert phase, whether it is the first window of its label's stretch (the episode's
-    first, or its label differs from the previous kept window's), and the sign of its mean
-    finger action (the gripper closing or opening)."""
+    majority expert phase (where the expert records one: Franka Kitchen), whether it is the
+    first window of its label's stretch (the episode's first, or its label differs from the
+    previous kept window's), and the sign of its mean gripper action (the action dims after the
+    first `arm`: closing or opening)."""
     obs_w, act_w, lab, phase, first, grip = [], [], [], [], [], []
     for ep in episodes:
         previous = None
@@ -69,9 +71,10 @@ def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int
             obs_w.append(ep.observations[t : t + h + 1])
             act_w.append(ep.actions[t : t + h])
             lab.append(int(np.bincount(valid, minlength=num_subtasks).argmax()))
-            phase.append(int(np.bincount(ep.extras["phase"][t : t + h]).argmax()))
+            if "phase" in ep.extras:  # Franka Kitchen's plan expert records its phase
+                phase.append(int(np.bincount(ep.extras["phase"][t : t + h]).argmax()))
             first.append(lab[-1] != previous)
-            grip.append(int(ep.actions[t : t + h, 7:].mean() > 0))
+            grip.append(int(ep.actions[t : t + h, arm:].mean() > 0))
             previous = lab[-1]
     extra = {"phase": np.asarray(phase), "first": np.asarray(first, dtype=bool),
              "gripper_open": np.asarray(grip)}
@@ -126,8 +129,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     model = load_skill_model(run_dir)
     h, k = model.config.horizon, model.config.num_skills
 
-    obs_w, act_w, y, _ = labelled_windows(train, h, s)
-    v_obs_w, v_act_w, vy, v_extra = labelled_windows(held_out, h, s)
+    arm = ARM_ACTION_DIMS[cfg.preset.family]
+    obs_w, act_w, y, _ = labelled_windows(train, h, s, arm)
+    v_obs_w, v_act_w, vy, v_extra = labelled_windows(held_out, h, s, arm)
     tr, va = features(model, obs_w, act_w), features(model, v_obs_w, v_act_w)
     counts = vq.code_counts(torch.from_numpy(va["_idx"]), k).numpy()
     joint = np.zeros((k, s), dtype=np.int64)
@@ -148,7 +152,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "held_out_first_windows": int(v_extra["first"].sum()),
         "nmi_code_held_out": {
             "subtask": float(normalized_mutual_info_score(vy, va["_idx"])),
-            "phase": float(normalized_mutual_info_score(v_extra["phase"], va["_idx"])),
+            "phase": float(normalized_mutual_info_score(v_extra["phase"], va["_idx"]))
+            if len(v_extra["phase"]) else None,
             "gripper_open": float(normalized_mutual_info_score(v_extra["gripper_open"],
                                                                va["_idx"])),
             "subtask_first_windows": float(normalized_mutual_info_score(

@@ -54,16 +54,13 @@ from skilltree.config.collect import CollectConfig  # noqa: E402
 from skilltree.config.presets import PRESETS  # noqa: E402
 from skilltree.data.episode import Episode  # noqa: E402
 from skilltree.data.windows import split_by_trajectory  # noqa: E402
+from skilltree.envs import ARM_ACTION_DIMS  # noqa: E402
 from skilltree.envs.factory import load_play_data, make_env  # noqa: E402
 from skilltree.io import write_json  # noqa: E402
 from skilltree.pretrain import closed_loop_replay  # noqa: E402
 from skilltree.rl.critic import mlp  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 from skilltree.threads import torch_threads  # noqa: E402
-
-ARM_DIMS = {"kitchen": 7, "calvin": 4, "office": 4}
-"""Per family, the leading action dims that move the arm (Kitchen: 7 joint velocities, then 2
-fingers; OGBench: x, y, z, yaw, then the gripper)."""
 
 
 def label_one_hot(labels: np.ndarray, num_subtasks: int) -> np.ndarray:
@@ -304,7 +301,7 @@ def action_r2(policy: BCPolicy, obs: np.ndarray, act: np.ndarray, extra: np.ndar
     sse = ((pred - target) ** 2).sum(0)
     sst = ((target - target.mean(0)) ** 2).sum(0)
     r2 = 1.0 - sse / np.maximum(sst, 1e-12)
-    arm = ARM_DIMS[family]
+    arm = ARM_ACTION_DIMS[family]
     return {"arm": float(r2[:arm].mean()), "fingers": float(r2[arm:].mean()),
             "mse": float(((pred - target) ** 2).mean())}
 
@@ -312,7 +309,7 @@ def action_r2(policy: BCPolicy, obs: np.ndarray, act: np.ndarray, extra: np.ndar
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python benchmarks/label_oracle.py")
     parser.add_argument("--env", default="kitchen-mkbl",
-                        choices=[k for k, v in PRESETS.items() if v.family in ARM_DIMS],
+                        choices=[k for k, v in PRESETS.items() if v.family in ARM_ACTION_DIMS],
                         help="preset whose play data, play env and subtasks are used")
     parser.add_argument("--episodes", type=int, default=660,
                         help="play trajectories collected (`skilltree collect`, reused if present)")

@@ -18,6 +18,9 @@ MINIKITCHEN_IDS = {"MiniKitchen-v0": (), "MiniKitchen-MKBL-v0": MKBL, "MiniKitch
 KITCHEN_IDS = {"Kitchen-v0": (), "Kitchen-MKBL-v0": MKBL, "Kitchen-MLSH-v0": MLSH}
 SCENE_IDS = {"Scene-v0": (), "Scene-CALVIN-v0": {"tasks": CALVIN, "start": CALVIN_START}}
 CUBE_IDS = {"Cube-v0": (), "Cube-Office-v0": OFFICE}
+ARM_ACTION_DIMS = {"kitchen": 7, "calvin": 4, "office": 4}
+"""Per MuJoCo family, the leading action dims that move the arm (Kitchen: 7 joint velocities,
+then 2 fingers; OGBench: x, y, z, yaw, then the gripper); the rest drive the gripper."""
 
 
 def register_ids(ids: dict[str, tuple[str, ...] | dict], entry_point: str) -> None:
