@@ -182,6 +182,19 @@ def config_dict(config: Any) -> dict[str, Any]:
     return out
 
 
+def config_from_json(stored: dict[str, Any], config_cls: type) -> dict[str, Any]:
+    """The fields of `config_cls` in a model file's config (`config_dict`'s output), the name
+    lists back as the tuples the frozen config holds (JSON has only lists)."""
+    known = {f.name for f in fields(config_cls)}
+    raw = {k: v for k, v in stored.items() if k in known}
+    for key in ("feature_names", "decoder_features"):
+        if raw.get(key) is not None:
+            raw[key] = tuple(raw[key])
+    if raw.get("decoder_slots") is not None:
+        raw["decoder_slots"] = tuple(tuple(slot) for slot in raw["decoder_slots"])
+    return raw
+
+
 SKILL_MODEL_PRESETS: dict[str, dict[str, Any]] = {
     "minikitchen": {"num_skills": 16, "latent_dim": 10, "horizon": 10},
     "kitchen": {"num_skills": 16, "latent_dim": 10, "horizon": 10},
@@ -459,13 +472,7 @@ class SkillModel(nn.Module):
                 f"{prefix}.json: not a skilltree skill model (format "
                 f"{meta.get('format')!r}, version {meta.get('version')!r})"
             )
-        known = {f.name for f in fields(SkillModelConfig)}
-        raw = {k: v for k, v in meta["config"].items() if k in known}
-        for key in ("feature_names", "decoder_features"):
-            if raw.get(key) is not None:
-                raw[key] = tuple(raw[key])
-        if raw.get("decoder_slots") is not None:
-            raw["decoder_slots"] = tuple(tuple(slot) for slot in raw["decoder_slots"])
+        raw = config_from_json(meta["config"], SkillModelConfig)
         raw.setdefault("obs_clip", None)  # written before the clip existed: trained without it
         model = cls(SkillModelConfig(**raw))
         state = load_tensors(prefix + ".safetensors")

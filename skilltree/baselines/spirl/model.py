@@ -11,7 +11,7 @@ in SkillTree, the prior's loss never reaches the encoder.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -36,6 +36,7 @@ from skilltree.models.skill_model import (
     SkillModelConfig,
     add_action_statistics,
     config_dict,
+    config_from_json,
     dataset_moments,
     encoder_actions,
     fit_action_statistics,
@@ -243,14 +244,7 @@ class SpirlSkillModel(nn.Module):
         if meta.get("format") != _MODEL_FORMAT:
             raise ArtifactError(f"{prefix}.json: not a SPiRL skill model "
                                 f"(format {meta.get('format')!r})")
-        raw = {k: v for k, v in meta["config"].items()
-               if k in {f.name for f in fields(SpirlModelConfig)}}
-        for key in ("feature_names", "decoder_features"):
-            if raw.get(key) is not None:
-                raw[key] = tuple(raw[key])
-        if raw.get("decoder_slots") is not None:
-            raw["decoder_slots"] = tuple(tuple(slot) for slot in raw["decoder_slots"])
-        model = cls(SpirlModelConfig(**raw))
+        model = cls(SpirlModelConfig(**config_from_json(meta["config"], SpirlModelConfig)))
         try:
             model.load_state_dict(load_tensors(f"{prefix}.safetensors"), strict=True)
         except RuntimeError as exc:
