@@ -41,7 +41,7 @@ from sklearn.preprocessing import StandardScaler  # noqa: E402
 
 from skilltree.config.run import config_from_dict  # noqa: E402
 from skilltree.data.episode import Episode  # noqa: E402
-from skilltree.data.windows import split_by_trajectory  # noqa: E402
+from skilltree.data.windows import split_by_trajectory, window_at  # noqa: E402
 from skilltree.envs import ARM_ACTION_DIMS  # noqa: E402
 from skilltree.envs.factory import load_play_data  # noqa: E402
 from skilltree.io import read_json, write_json  # noqa: E402
@@ -52,9 +52,11 @@ from skilltree.runs import RunDir  # noqa: E402
 from skilltree.subtasks import FAMILY_SUBTASKS  # noqa: E402
 
 
-def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int, arm: int = 7
+def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int, arm: int = 7,
+                     steps: int | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """(B, h + 1, obs) states, (B, h, act) actions and (B,) majority expert label of every
+    """(B, c + 1, obs) states, (B, c, act) actions (c = `steps`, the encoder's context, default
+    h) and (B,) majority expert label (over its first h steps) of every
     non-overlapping window t = 0, h, 2h, ... that is not idle throughout; and per window its
     majority expert phase (where the expert records one: Franka Kitchen), whether it is the
     first window of its label's stretch (the episode's first, or its label differs from the
@@ -68,8 +70,9 @@ def labelled_windows(episodes: Sequence[Episode], h: int, num_subtasks: int, arm
             valid = labels[labels >= 0]
             if valid.size == 0:
                 continue
-            obs_w.append(ep.observations[t : t + h + 1])
-            act_w.append(ep.actions[t : t + h])
+            obs, act = window_at(ep, t, steps or h)
+            obs_w.append(obs)
+            act_w.append(act)
             lab.append(int(np.bincount(valid, minlength=num_subtasks).argmax()))
             if "phase" in ep.extras:  # Franka Kitchen's plan expert records its phase
                 phase.append(int(np.bincount(ep.extras["phase"][t : t + h]).argmax()))
@@ -130,8 +133,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     h, k = model.config.horizon, model.config.num_skills
 
     arm = ARM_ACTION_DIMS[cfg.preset.family]
-    obs_w, act_w, y, _ = labelled_windows(train, h, s, arm)
-    v_obs_w, v_act_w, vy, v_extra = labelled_windows(held_out, h, s, arm)
+    c = model.config.encoder_window
+    obs_w, act_w, y, _ = labelled_windows(train, h, s, arm, c)
+    v_obs_w, v_act_w, vy, v_extra = labelled_windows(held_out, h, s, arm, c)
     tr, va = features(model, obs_w, act_w), features(model, v_obs_w, v_act_w)
     counts = vq.code_counts(torch.from_numpy(va["_idx"]), k).numpy()
     joint = np.zeros((k, s), dtype=np.int64)

@@ -43,6 +43,10 @@ class PretrainConfig:
     (docs/design.md, "Where we depart from the authors' code")."""
     encoder_hidden: int = 128
     """Encoder width."""
+    encoder_steps: int = field(default=0, metadata=OMIT_AT_DEFAULT)
+    """Steps of (state, action) the encoder reads from a skill's first step; 0 = h (the paper).
+    More than h lets a code say where the next steps lead (the subtask under way), while the
+    decoder still executes h steps of it; past an episode's end the last step repeats."""
     decoder_hidden: int = 128
     """Decoder hidden width (authors: 128)."""
     decoder_layers: int = 5

@@ -403,6 +403,9 @@ def config_problems(cfg: Config) -> list[str]:
     if p.decoder_steps > p.horizon:
         problems.append(f"pretrain.decoder_steps must be <= pretrain.horizon ({p.horizon}), "
                         f"got {p.decoder_steps}")
+    if p.encoder_steps and p.encoder_steps < p.horizon:
+        problems.append(f"pretrain.encoder_steps must be 0 (= h) or >= pretrain.horizon "
+                        f"({p.horizon}), got {p.encoder_steps}")
     if t.skill_horizon != p.horizon:
         problems.append(f"train.skill_horizon ({t.skill_horizon}) must equal pretrain.horizon "
                         f"({p.horizon}), the skill model's horizon")

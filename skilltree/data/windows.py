@@ -2,7 +2,9 @@
 
 A window starting at step t of an episode holds the h + 1 states s_t .. s_{t+h} and the h actions
 a_t .. a_{t+h-1}. Every valid start of every episode is equally likely, so long episodes weigh in
-proportion to the number of windows they contain (not one vote per episode).
+proportion to the number of windows they contain (not one vote per episode). A window may carry a
+longer context of c >= h steps for an encoder that reads ahead (`steps`); past the episode's end
+it repeats the last state and action, so the valid starts stay those of the h-step window.
 
 All episodes are concatenated once into two flat arrays, and every valid start is precomputed as
 a row offset into them; a batch is then one integer draw and one fancy-index gather per array,
@@ -22,17 +24,32 @@ from skilltree.errors import DatasetError
 from skilltree.seeding import numpy_rng_state, restore_numpy_rng
 
 
+def window_at(episode: Episode, t: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The window of `steps` actions starting at step t of `episode`: (steps + 1, D) states and
+    (steps, A) actions, the last state and action repeated past the episode's end."""
+    obs_rows = np.minimum(np.arange(t, t + steps + 1), episode.length)
+    act_rows = np.minimum(np.arange(t, t + steps), episode.length - 1)
+    return episode.observations[obs_rows], episode.actions[act_rows]
+
+
 class WindowSampler:
     """Uniform random windows (h + 1 states, h actions) over all valid starts of all episodes.
 
     Episodes with fewer than `horizon` actions hold no full window and are skipped, with a
     warning that says how many; `skipped_episodes_` lists their positions in `episodes`.
+    `steps` (default `horizon`, at least that) is the number of actions each gathered window
+    holds, from the same starts: the context of an encoder that reads past the skill's h steps.
     """
 
-    def __init__(self, episodes: Sequence[Episode], horizon: int = 10, seed: int = 0):
+    def __init__(self, episodes: Sequence[Episode], horizon: int = 10, seed: int = 0,
+                 steps: int | None = None):
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
+        steps = horizon if steps is None else int(steps)
+        if steps < horizon:
+            raise ValueError(f"steps must be >= horizon={horizon}, got {steps}")
         self.horizon = int(horizon)
+        self.steps = steps
         self.seed = int(seed)
         kept = [i for i, ep in enumerate(episodes) if ep.length >= horizon]
         self.skipped_episodes_ = [i for i, ep in enumerate(episodes) if ep.length < horizon]
@@ -66,8 +83,10 @@ class WindowSampler:
         """Step t within its episode of each valid start."""
         self._obs_start = obs_offsets[episode_of_start] + t
         self._act_start = act_offsets[episode_of_start] + t
-        self._obs_steps = np.arange(horizon + 1)
-        self._act_steps = np.arange(horizon)
+        self._obs_last = (obs_offsets + lengths)[episode_of_start]
+        self._act_last = (act_offsets + lengths - 1)[episode_of_start]
+        self._obs_steps = np.arange(steps + 1)
+        self._act_steps = np.arange(steps)
         self.rng = np.random.default_rng(seed)
 
     @property
@@ -80,14 +99,17 @@ class WindowSampler:
         return self.rng.integers(0, self.num_windows, size=batch_size)
 
     def gather(self, window_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The windows with the given ids: (B, h + 1, D) states and (B, h, A) actions."""
+        """The windows with the given ids: (B, steps + 1, D) states and (B, steps, A) actions."""
         window_ids = np.asarray(window_ids, dtype=np.int64)
-        obs = self.observations_[self._obs_start[window_ids, None] + self._obs_steps]
-        act = self.actions_[self._act_start[window_ids, None] + self._act_steps]
-        return obs, act
+        obs_rows = self._obs_start[window_ids, None] + self._obs_steps
+        act_rows = self._act_start[window_ids, None] + self._act_steps
+        if self.steps > self.horizon:  # the context may run past an episode's end
+            obs_rows = np.minimum(obs_rows, self._obs_last[window_ids, None])
+            act_rows = np.minimum(act_rows, self._act_last[window_ids, None])
+        return self.observations_[obs_rows], self.actions_[act_rows]
 
     def sample(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
-        """A random batch: (B, h + 1, D) float32 states and (B, h, A) float32 actions."""
+        """A random batch: (B, steps + 1, D) float32 states and (B, steps, A) float32 actions."""
         return self.gather(self.sample_indices(batch_size))
 
     # -- exact resume -----------------------------------------------------------------------------

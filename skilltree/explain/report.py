@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from skilltree.data.episode import Episode
+from skilltree.data.windows import window_at
 from skilltree.errors import SkillTreeError
 from skilltree.rl.rollout import Selector, fixed_selector, run_episodes
 
@@ -58,8 +59,9 @@ def demonstrator_label_counts(
         if ep.subtasks is None:
             continue
         for t in range(0, ep.length - h + 1, h):
-            obs_w.append(ep.observations[t : t + h + 1])
-            act_w.append(ep.actions[t : t + h])
+            obs, act = window_at(ep, t, skill_model.config.encoder_window)
+            obs_w.append(obs)
+            act_w.append(act)
             lab_w.append(ep.subtasks[t : t + h])
             if len(obs_w) >= max_windows:
                 break

@@ -63,6 +63,8 @@ class SkillModelConfig:
     and cheaper per step) or 'lstm' (authors' code: Linear, one LSTM layer, then 2 Linear)."""
     encoder_hidden: int = 128
     """Width of the encoder (LSTM hidden size / MLP width)."""
+    encoder_steps: int = 0
+    """Steps the encoder reads from a window's start; 0 = h (`encoder_window`)."""
     decoder_hidden: int = 128
     """Width of each decoder hidden layer (authors' code: 128)."""
     decoder_layers: int = 5
@@ -113,6 +115,7 @@ class SkillModelConfig:
             horizon=config.horizon,
             encoder=config.encoder,
             encoder_hidden=config.encoder_hidden,
+            encoder_steps=config.encoder_steps,
             decoder_hidden=config.decoder_hidden,
             decoder_layers=config.decoder_layers,
             decoder_norm=config.decoder_norm,
@@ -143,6 +146,9 @@ class SkillModelConfig:
             )
         if self.num_skills < 2 or self.latent_dim < 1 or self.horizon < 1:
             raise ValueError("num_skills must be >= 2, latent_dim and horizon >= 1")
+        if self.encoder_steps and self.encoder_steps < self.horizon:
+            raise ValueError(f"encoder_steps must be 0 or >= horizon={self.horizon}, "
+                             f"got {self.encoder_steps}")
         if self.action_norm not in ("none", "std"):
             raise ValueError(f"action_norm must be 'none' or 'std', got {self.action_norm!r}")
         if self.feature_names is not None and len(self.feature_names) != self.obs_dim:
@@ -154,6 +160,11 @@ class SkillModelConfig:
                 raise ValueError("decoder_features needs feature_names and at least one name")
             feature_indices(self.decoder_features, self.feature_names)
         return self
+
+    @property
+    def encoder_window(self) -> int:
+        """Actions per window the encoder reads (h unless `encoder_steps` says more)."""
+        return self.encoder_steps or self.horizon
 
     def decoder_slot_indices(self) -> list[list[int]] | None:
         """Positions of each attention slot's features in the observation; None = no slots."""
@@ -169,10 +180,12 @@ class SkillModelConfig:
 
 
 def config_dict(config: Any) -> dict[str, Any]:
-    """A model config as written to its JSON file: `decoder_features`, `decoder_conditioning`
-    and `decoder_slots` only when not at their defaults, so a model of the default
-    architecture is written exactly as before the options existed."""
+    """A model config as written to its JSON file: `encoder_steps`, `decoder_features`,
+    `decoder_conditioning` and `decoder_slots` only when not at their defaults, so a model of
+    the default architecture is written exactly as before the options existed."""
     out = asdict(config)
+    if out.get("encoder_steps") == 0:
+        out.pop("encoder_steps")
     if out.get("decoder_features") is None:
         out.pop("decoder_features", None)
     if out.get("decoder_conditioning") == "concat":
@@ -330,7 +343,8 @@ class SkillModel(nn.Module):
         if c.encoder == "lstm":
             self.encoder: nn.Module = _LSTMEncoder(step_dim, c.encoder_hidden, c.latent_dim)
         elif c.encoder == "mlp":
-            self.encoder = _MLPEncoder(step_dim, c.horizon, c.encoder_hidden, c.latent_dim)
+            self.encoder = _MLPEncoder(step_dim, c.encoder_window, c.encoder_hidden,
+                                       c.latent_dim)
         else:
             raise ValueError(f"encoder must be 'lstm' or 'mlp', got {c.encoder!r}")
         # Small uniform init as in the VQ-VAE reference code; `pretrain` re-initialises the codes
@@ -382,9 +396,16 @@ class SkillModel(nn.Module):
     def encode(self, obs_win: torch.Tensor, act_win: torch.Tensor) -> torch.Tensor:
         """z_e (B, D) from (B, >= h', obs_dim) raw states and (B, h', act_dim) actions.
 
-        Only the first h' states are used (the state after the last action is not an input).
-        Actions are clipped to [-1, 1], the range environments execute.
+        Only the first h' states are used (the state after the last action is not an input);
+        with `encoder_steps` set, windows must hold at least that many actions and the encoder
+        reads the first `encoder_window`. Actions are clipped to [-1, 1], the range environments
+        execute.
         """
+        if self.config.encoder_steps:
+            if act_win.shape[1] < self.config.encoder_steps:
+                raise ValueError(f"the encoder reads {self.config.encoder_steps} steps per "
+                                 f"window, got {act_win.shape[1]}")
+            act_win = act_win[:, : self.config.encoder_steps]
         act_win = encoder_actions(self, act_win, self.config.action_norm)
         steps = act_win.shape[1]
         obs = self.normalize_obs(obs_win)[:, :steps]
@@ -418,7 +439,9 @@ class SkillModel(nn.Module):
         act_win: torch.Tensor,
         decoder_steps: torch.Tensor | None = None,
     ) -> SkillLosses:
-        """Stage-1 losses on a batch of windows, (B, h+1, obs_dim) states and (B, h, act_dim).
+        """Stage-1 losses on a batch of windows, (B, c+1, obs_dim) states and (B, c, act_dim)
+        actions, c = `encoder_window` (h unless the encoder reads further); the decoder is
+        scored on the first h steps.
 
         `decoder_steps` (B, m) long, optional: score the decoder on these m steps of each window
         instead of all h (an unbiased estimate of the same mean action error; consecutive steps
@@ -431,11 +454,11 @@ class SkillModel(nn.Module):
         """
         obs_win = torch.as_tensor(obs_win, dtype=self.obs_mean.dtype)
         act_win = torch.as_tensor(act_win, dtype=self.obs_mean.dtype)
-        b, h, _ = act_win.shape
+        b, h = act_win.shape[0], self.config.horizon
         z_e = self.encode(obs_win, act_win)
         z_q_st, idx = self.quantize(z_e)
         z_q = self.codebook[idx]
-        obs_steps, act_steps = obs_win[:, :h], act_win
+        obs_steps, act_steps = obs_win[:, :h], act_win[:, :h]
         if decoder_steps is not None:
             rows = torch.arange(b)[:, None]
             obs_steps, act_steps = obs_steps[rows, decoder_steps], act_win[rows, decoder_steps]

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from skilltree.data.episode import Episode
+from skilltree.data.windows import window_at
 from skilltree.envs.minikitchen import SUBTASKS, BatchedMiniKitchen
 from skilltree.errors import DatasetError
 from skilltree.models.skill_model import SkillModel
@@ -69,10 +70,10 @@ def closed_loop_check(
     """Re-execute demonstrations as skill sequences and count the subtasks done again.
 
     For each demonstration (T actions): encode the consecutive windows t = 0, h, 2h, ... (the last,
-    partial one is encoded from the window ending at T), then run the decoder from the
-    demonstration's first state for T steps, switching skill every h steps, all demonstrations
-    batched, and score it with `closed_loop_replay`, whose report this is, plus the number of
-    distinct skills the demonstrations were encoded with (`skills_used`).
+    partial one is encoded from the window ending at T; each with the encoder's context), then
+    run the decoder from the demonstration's first state for T steps, switching skill every h
+    steps, all demonstrations batched, and score it with `closed_loop_replay`, whose report this
+    is, plus the number of distinct skills the demonstrations were encoded with (`skills_used`).
 
     `env_factory(num_envs, max_episode_steps)` must return a batched env with
     `reset_to_observations(obs)`, `step(actions) -> (obs, r, term, trunc, info)` and
@@ -93,10 +94,10 @@ def closed_loop_check(
         for j in range(int(s))
     ]
     owners = np.repeat(np.arange(n), n_seg)
-    obs_w = np.stack(
-        [demos[i].observations[t : t + h + 1] for i, t in zip(owners, starts, strict=True)]
-    )
-    act_w = np.stack([demos[i].actions[t : t + h] for i, t in zip(owners, starts, strict=True)])
+    c = skill_model.config.encoder_window
+    windows = [window_at(demos[i], t, c) for i, t in zip(owners, starts, strict=True)]
+    obs_w = np.stack([w[0] for w in windows])
+    act_w = np.stack([w[1] for w in windows])
     was_training = skill_model.training
     skill_model.eval()
     seg_idx = skill_model.skill_index(torch.from_numpy(obs_w), torch.from_numpy(act_w))

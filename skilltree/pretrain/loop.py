@@ -221,13 +221,14 @@ def _pretrain(
 
     # Data: split by trajectory, one sampler for training, fixed windows for validation.
     train_eps, val_eps = split_by_trajectory(episodes, config.val_fraction, config.seed)
-    sampler = WindowSampler(train_eps, config.horizon, seed=config.seed)
+    steps = config.encoder_steps or config.horizon  # the encoder's context, >= h
+    sampler = WindowSampler(train_eps, config.horizon, seed=config.seed, steps=steps)
     val_source = "held_out"
     if val_eps and any(ep.length >= config.horizon for ep in val_eps):
-        val_sampler = WindowSampler(val_eps, config.horizon, seed=config.seed + 1)
+        val_sampler = WindowSampler(val_eps, config.horizon, seed=config.seed + 1, steps=steps)
     else:
         val_source = "train"  # no held-out trajectory: report fit on fixed training windows
-        val_sampler = WindowSampler(train_eps, config.horizon, seed=config.seed + 1)
+        val_sampler = WindowSampler(train_eps, config.horizon, seed=config.seed + 1, steps=steps)
     val_obs, val_act = val_sampler.sample(config.val_windows)
 
     # Model and optimiser (model init from the global torch RNG, seeded here).

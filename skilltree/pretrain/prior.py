@@ -23,7 +23,8 @@ def window_labels(model: SkillModel, episodes: Sequence[Episode], chunk: int = 4
                   ) -> tuple[np.ndarray, np.ndarray]:
     """First state (raw) and encoder code index of EVERY full window of `episodes`."""
     h = model.config.horizon
-    sampler = WindowSampler([ep for ep in episodes if ep.length >= h], h)
+    sampler = WindowSampler([ep for ep in episodes if ep.length >= h], h,
+                            steps=model.config.encoder_window)
     states, labels = [], []
     for lo in range(0, sampler.num_windows, chunk):
         obs, act = sampler.gather(np.arange(lo, min(lo + chunk, sampler.num_windows)))

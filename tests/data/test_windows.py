@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from skilltree.data.episode import Episode
-from skilltree.data.windows import WindowSampler, split_by_trajectory
+from skilltree.data.windows import WindowSampler, split_by_trajectory, window_at
 from skilltree.errors import DatasetError
 
 
@@ -108,3 +108,33 @@ def test_split_by_trajectory_is_disjoint_complete_and_seeded() -> None:
     assert len(split_by_trajectory(eps, 0.0, seed=0)[1]) == 0
     with pytest.raises(ValueError):
         split_by_trajectory(eps, 1.0, seed=0)
+
+
+def test_a_longer_context_keeps_the_starts_and_repeats_the_episodes_last_step() -> None:
+    short = WindowSampler(EPISODES, horizon=10, seed=5)
+    long = WindowSampler(EPISODES, horizon=10, seed=5, steps=16)
+    assert long.num_windows == short.num_windows  # the same starts t = 0 .. T - h
+    ids = long.sample_indices(300)
+    assert np.array_equal(ids, short.sample_indices(300))  # and the same draws
+    obs, act = long.gather(ids)
+    s_obs, s_act = short.gather(ids)
+    assert obs.shape == (300, 17, 3) and act.shape == (300, 16, 2)
+    assert np.array_equal(obs[:, :11], s_obs) and np.array_equal(act[:, :10], s_act)
+    # episode 2 has 10 actions: its only window runs out after them, and the last state
+    # (t = 10) and action (t = 9) repeat; (ep_id, t, t^2) say where each value came from
+    only = int(np.flatnonzero(long.start_episode_ == 2)[0])
+    o, a = long.gather(np.array([only]))
+    assert o[0, :, 1].tolist() == [*range(11), *[10] * 6]
+    assert a[0, :, 1].tolist() == [*range(10), *[9] * 6]
+    assert (o[0, :, 0] == 2).all() and (a[0, :, 0] == 2).all()
+    for row in (0, 5, 15):
+        w_obs, w_act = window_at(EPISODES[2], 0, 16)
+        assert np.array_equal(w_obs[row], o[0, row]) and np.array_equal(w_act[row], a[0, row])
+
+
+def test_window_at_clamps_to_the_episode_and_a_short_context_is_refused() -> None:
+    obs, act = window_at(EPISODES[0], 8, 6)  # 12 actions: t = 8 .. 13, clamped at 11 / 12
+    assert obs[:, 1].tolist() == [8, 9, 10, 11, 12, 12, 12]
+    assert act[:, 1].tolist() == [8, 9, 10, 11, 11, 11]
+    with pytest.raises(ValueError, match="steps must be >= horizon=10"):
+        WindowSampler(EPISODES, horizon=10, steps=5)

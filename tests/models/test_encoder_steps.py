@@ -1,0 +1,73 @@
+"""`pretrain.encoder_steps`: an encoder that reads past the skill's h steps, a decoder that
+still executes h."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from skilltree.cli import main
+from skilltree.config import build_config
+from skilltree.config.pretrain import PretrainConfig
+from skilltree.config.run import config_problems
+from skilltree.fingerprint import fingerprint_fields
+from skilltree.models.skill_model import SkillModel, SkillModelConfig
+
+
+def small(**kw) -> PretrainConfig:
+    return PretrainConfig(num_skills=4, latent_dim=2, horizon=3, encoder_hidden=8,
+                          decoder_hidden=5, decoder_layers=1, prior_depth=2, **kw)
+
+
+def model(**kw) -> SkillModel:
+    torch.manual_seed(0)
+    return SkillModel(SkillModelConfig.from_pretrain(small(**kw), 2, 1, None)).eval()
+
+
+def test_the_encoder_reads_its_context_and_the_decoder_only_h_steps() -> None:
+    m = model(encoder_steps=7)
+    assert m.config.encoder_window == 7
+    assert m.encoder.net[0].in_features == 7 * (2 + 1)  # 7 (state, action) steps, flattened
+    obs, act = torch.randn(4, 8, 2), torch.rand(4, 7, 1) * 2 - 1
+    z = m.encode(obs, act)
+    late = act.clone()
+    late[:, 6] = -late[:, 6]  # the context's last action, four steps after the skill's h = 3
+    assert not torch.allclose(m.encode(obs, late), z)
+    beyond = torch.cat([act, torch.ones(4, 2, 1)], 1)  # a window longer than the context
+    torch.testing.assert_close(m.encode(torch.cat([obs, obs[:, :2]], 1), beyond), z)
+
+    out = m.compute_losses(obs, act)
+    codes = m.codebook[out.indices]
+    pred = m.decode(obs[:, :3].reshape(12, 2), codes.repeat_interleave(3, 0))
+    hand = ((pred - act[:, :3].reshape(12, 1)) ** 2).mean()  # the first h steps only
+    torch.testing.assert_close(out.recon, hand)
+    with pytest.raises(ValueError, match="the encoder reads 7 steps per window, got 3"):
+        m.encode(obs[:, :4], act[:, :3])
+
+
+def test_default_files_are_unchanged_and_the_context_round_trips(tmp_path) -> None:
+    plain = model()
+    assert plain.config.encoder_window == 3
+    plain.save(tmp_path / "p")
+    assert "encoder_steps" not in json.loads((tmp_path / "p.json").read_text())["config"]
+    assert "encoder_steps" not in fingerprint_fields(small())
+    assert fingerprint_fields(small(encoder_steps=7))["encoder_steps"] == 7
+    m = model(encoder_steps=7)
+    m.save(tmp_path / "m")
+    again = SkillModel.load(tmp_path / "m")
+    assert again.config == m.config
+    obs, act = torch.randn(5, 8, 2), torch.rand(5, 7, 1)
+    torch.testing.assert_close(again.encode(obs, act), m.encode(obs, act))
+
+
+def test_a_context_shorter_than_h_is_refused_before_any_work(capsys) -> None:
+    with pytest.raises(ValueError, match="encoder_steps must be 0 or >= horizon=3, got 2"):
+        model(encoder_steps=2)
+    cfg = build_config("minikitchen-mkbl", file_overrides={"pretrain": {"encoder_steps": 4}})
+    assert any("pretrain.encoder_steps must be 0 (= h) or >= pretrain.horizon (10), got 4" in p
+               for p in config_problems(cfg))
+    assert main(["pretrain", "--env", "minikitchen-mkbl", "--pretrain.encoder-steps", "4",
+                 "--no-progress"]) != 0
+    assert "pretrain.encoder_steps must be 0 (= h)" in capsys.readouterr().err
