@@ -102,8 +102,8 @@ class BCPolicy(torch.nn.Module):
         x = self.normalizer(obs)
         if self.bilinear:
             assert extra is not None
-            x = self.first(torch.cat([x, extra], dim=-1)) + torch.einsum(
-                "bl,loh,bo->bh", extra, self.first_w, x)
+            outer = (extra[:, :, None] * x[:, None, :]).flatten(1)  # as SkillDecoder does
+            x = self.first(torch.cat([x, extra], dim=-1)) + outer @ self.first_w.flatten(0, 1)
         elif self.gated:
             assert extra is not None
             label = extra.argmax(-1)  # a one-hot: pick its label's weights

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
+from skilltree.baselines.spirl import ObsNormalizer
 from skilltree.data.episode import Episode
 from tests.benchmark_scripts import load_benchmark
 
@@ -139,10 +141,6 @@ def test_label_index_inverts_the_one_hot():
 
 
 def test_gated_policy_reads_only_its_labels_first_layer():
-    import torch
-
-    from skilltree.baselines.spirl import ObsNormalizer
-
     torch.manual_seed(0)
     obs = np.random.default_rng(0).normal(size=(8, 5)).astype(np.float32)
     policy = label_oracle.BCPolicy(ObsNormalizer(5).fit(obs), 3, 2, hidden=16, layers=2,
@@ -158,3 +156,18 @@ def test_gated_policy_reads_only_its_labels_first_layer():
     after = policy(obs, labels).detach()
     torch.testing.assert_close(after[0::2], before[0::2])  # label 0's rows unchanged
     assert not torch.allclose(after[1::2], before[1::2])
+
+
+def test_bilinear_policy_adds_the_labels_own_linear_map_of_the_observation() -> None:
+    torch.manual_seed(0)
+    policy = label_oracle.BCPolicy(ObsNormalizer(2), extra_dim=3, act_dim=1, hidden=4, layers=2,
+                                   bilinear=True)
+    obs, label = torch.tensor([[1.0, -2.0]]), torch.tensor([[0.0, 1.0, 0.0]])
+    plain = torch.tanh(policy.net(policy.first(torch.cat([obs, label], -1))))
+    torch.testing.assert_close(policy(obs, label), plain)  # zero-initialised: concatenation
+    with torch.no_grad():
+        policy.first_w[1, 0, 2] = 1.0  # label 1 x obs dim 0 -> hidden unit 2
+        policy.first_w[1, 1, 0] = 0.5  # label 1 x obs dim 1 -> hidden unit 0
+        policy.first_w[0, 0, 1] = 9.0  # another label's map: not read
+    hand = policy.first(torch.cat([obs, label], -1)) + torch.tensor([[0.5 * -2.0, 0.0, 1.0, 0.0]])
+    torch.testing.assert_close(policy(obs, label), torch.tanh(policy.net(hand)))
