@@ -47,6 +47,10 @@ class PretrainConfig:
     """Steps of (state, action) the encoder reads from a skill's first step; 0 = h (the paper).
     More than h lets a code say where the next steps lead (the subtask under way), while the
     decoder still executes h steps of it; past an episode's end the last step repeats."""
+    decode_context: bool = field(default=False, metadata=OMIT_AT_DEFAULT)
+    """Score the decoder on every step of the encoder's context (`encoder_steps`), not only the
+    skill's first h, so a code has to hold what stays the same over the context (the subtask)
+    rather than what changes within h steps; execution still switches skill every h steps."""
     decoder_hidden: int = 128
     """Decoder hidden width (authors: 128)."""
     decoder_layers: int = 5

@@ -406,6 +406,9 @@ def config_problems(cfg: Config) -> list[str]:
     if p.encoder_steps and p.encoder_steps < p.horizon:
         problems.append(f"pretrain.encoder_steps must be 0 (= h) or >= pretrain.horizon "
                         f"({p.horizon}), got {p.encoder_steps}")
+    if p.decode_context and p.encoder_steps <= p.horizon:
+        problems.append(f"pretrain.decode_context needs pretrain.encoder_steps > "
+                        f"pretrain.horizon ({p.horizon}), got {p.encoder_steps}")
     if t.skill_horizon != p.horizon:
         problems.append(f"train.skill_horizon ({t.skill_horizon}) must equal pretrain.horizon "
                         f"({p.horizon}), the skill model's horizon")

@@ -65,6 +65,8 @@ class SkillModelConfig:
     """Width of the encoder (LSTM hidden size / MLP width)."""
     encoder_steps: int = 0
     """Steps the encoder reads from a window's start; 0 = h (`encoder_window`)."""
+    decode_context: bool = False
+    """Train the decoder on the whole encoder window, not only its first h steps."""
     decoder_hidden: int = 128
     """Width of each decoder hidden layer (authors' code: 128)."""
     decoder_layers: int = 5
@@ -116,6 +118,7 @@ class SkillModelConfig:
             encoder=config.encoder,
             encoder_hidden=config.encoder_hidden,
             encoder_steps=config.encoder_steps,
+            decode_context=config.decode_context,
             decoder_hidden=config.decoder_hidden,
             decoder_layers=config.decoder_layers,
             decoder_norm=config.decoder_norm,
@@ -166,6 +169,11 @@ class SkillModelConfig:
         """Actions per window the encoder reads (h unless `encoder_steps` says more)."""
         return self.encoder_steps or self.horizon
 
+    @property
+    def decoder_window(self) -> int:
+        """Steps per window on which the decoder is trained (h unless `decode_context`)."""
+        return self.encoder_window if self.decode_context else self.horizon
+
     def decoder_slot_indices(self) -> list[list[int]] | None:
         """Positions of each attention slot's features in the observation; None = no slots."""
         if self.decoder_slots is None:
@@ -180,12 +188,14 @@ class SkillModelConfig:
 
 
 def config_dict(config: Any) -> dict[str, Any]:
-    """A model config as written to its JSON file: `encoder_steps`, `decoder_features`,
+    """A model config as written to its JSON file: `encoder_steps`, `decode_context`,
+    `decoder_features`,
     `decoder_conditioning` and `decoder_slots` only when not at their defaults, so a model of
     the default architecture is written exactly as before the options existed."""
     out = asdict(config)
-    if out.get("encoder_steps") == 0:
-        out.pop("encoder_steps")
+    for key, default in (("encoder_steps", 0), ("decode_context", False)):
+        if out.get(key) == default:
+            out.pop(key)
     if out.get("decoder_features") is None:
         out.pop("decoder_features", None)
     if out.get("decoder_conditioning") == "concat":
@@ -223,7 +233,7 @@ class SkillLosses(NamedTuple):
     total: torch.Tensor
     """recon + codebook + beta * commitment + prior_ce (the prior's term reaches only the prior)."""
     recon: torch.Tensor
-    """Mean squared action error of the decoder over all h steps of the window."""
+    """Mean squared action error of the decoder over the window's `decoder_window` steps."""
     codebook: torch.Tensor
     commitment: torch.Tensor
     """Unweighted commitment term (`total` multiplies it by beta)."""
@@ -441,7 +451,7 @@ class SkillModel(nn.Module):
     ) -> SkillLosses:
         """Stage-1 losses on a batch of windows, (B, c+1, obs_dim) states and (B, c, act_dim)
         actions, c = `encoder_window` (h unless the encoder reads further); the decoder is
-        scored on the first h steps.
+        scored on the first `decoder_window` steps (h, or all c with `decode_context`).
 
         `decoder_steps` (B, m) long, optional: score the decoder on these m steps of each window
         instead of all h (an unbiased estimate of the same mean action error; consecutive steps
@@ -454,7 +464,7 @@ class SkillModel(nn.Module):
         """
         obs_win = torch.as_tensor(obs_win, dtype=self.obs_mean.dtype)
         act_win = torch.as_tensor(act_win, dtype=self.obs_mean.dtype)
-        b, h = act_win.shape[0], self.config.horizon
+        b, h = act_win.shape[0], self.config.decoder_window
         z_e = self.encode(obs_win, act_win)
         z_q_st, idx = self.quantize(z_e)
         z_q = self.codebook[idx]

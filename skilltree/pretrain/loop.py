@@ -151,6 +151,8 @@ def _restore(ckpt: Checkpoint, model: SkillModel, opt: torch.optim.Optimizer, ts
 def _decoder_steps(rng: np.random.Generator, config: PretrainConfig) -> torch.Tensor | None:
     """(B, m) distinct random step indices per window, from the sampler's RNG (checkpointed)."""
     m, h = config.decoder_steps, config.horizon
+    if config.decode_context:  # the decoder is trained on the encoder's whole context
+        h = config.encoder_steps or config.horizon
     if m <= 0 or m >= h:
         return None
     keys = rng.random((config.batch_size, h))

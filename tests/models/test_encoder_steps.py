@@ -47,14 +47,29 @@ def test_the_encoder_reads_its_context_and_the_decoder_only_h_steps() -> None:
         m.encode(obs[:, :4], act[:, :3])
 
 
+def test_decode_context_scores_the_decoder_on_the_whole_context() -> None:
+    m = model(encoder_steps=7, decode_context=True)
+    assert m.config.decoder_window == 7 and model(encoder_steps=7).config.decoder_window == 3
+    obs, act = torch.randn(4, 8, 2), torch.rand(4, 7, 1) * 2 - 1
+    out = m.compute_losses(obs, act)
+    codes = m.codebook[out.indices]
+    pred = m.decode(obs[:, :7].reshape(28, 2), codes.repeat_interleave(7, 0))
+    torch.testing.assert_close(out.recon, ((pred - act.reshape(28, 1)) ** 2).mean())
+    picked = torch.tensor([[6, 4]] * 4)  # `decoder_steps` may now pick steps past h
+    part = m.compute_losses(obs, act, decoder_steps=picked)
+    pred = m.decode(obs[:, [6, 4]].reshape(8, 2), codes.repeat_interleave(2, 0))
+    torch.testing.assert_close(part.recon, ((pred - act[:, [6, 4]].reshape(8, 1)) ** 2).mean())
+
+
 def test_default_files_are_unchanged_and_the_context_round_trips(tmp_path) -> None:
     plain = model()
     assert plain.config.encoder_window == 3
     plain.save(tmp_path / "p")
-    assert "encoder_steps" not in json.loads((tmp_path / "p.json").read_text())["config"]
-    assert "encoder_steps" not in fingerprint_fields(small())
+    stored = json.loads((tmp_path / "p.json").read_text())["config"]
+    assert "encoder_steps" not in stored and "decode_context" not in stored
+    assert not {"encoder_steps", "decode_context"} & set(fingerprint_fields(small()))
     assert fingerprint_fields(small(encoder_steps=7))["encoder_steps"] == 7
-    m = model(encoder_steps=7)
+    m = model(encoder_steps=7, decode_context=True)
     m.save(tmp_path / "m")
     again = SkillModel.load(tmp_path / "m")
     assert again.config == m.config
@@ -71,3 +86,6 @@ def test_a_context_shorter_than_h_is_refused_before_any_work(capsys) -> None:
     assert main(["pretrain", "--env", "minikitchen-mkbl", "--pretrain.encoder-steps", "4",
                  "--no-progress"]) != 0
     assert "pretrain.encoder_steps must be 0 (= h)" in capsys.readouterr().err
+    cfg = build_config("minikitchen-mkbl", file_overrides={"pretrain": {"decode_context": True}})
+    assert any("pretrain.decode_context needs pretrain.encoder_steps > pretrain.horizon (10), "
+               "got 0" in p for p in config_problems(cfg))

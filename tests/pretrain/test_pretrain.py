@@ -346,10 +346,21 @@ def test_an_encoder_reading_ahead_trains_and_replays_point_world_demos(tmp_path)
     check's codes all come from the longer context, and the decoder still executes h steps."""
     run = RunDir(tmp_path / "run")
     cfg = tiny(steps=1000, batch_size=64, num_skills=8, encoder_hidden=32, decoder_hidden=32,
-               eval_every=1000, checkpoint_every=10_000, val_fraction=0.0, encoder_steps=18)
+               eval_every=1000, checkpoint_every=10_000, val_fraction=0.0, encoder_steps=18,
+               decoder_steps=4)
     pretrain(cfg, episodes(80), None, run, resume=False, progress=False)
     model = SkillModel.load(run.checkpoints / "skill_model")
     assert model.config.encoder_window == 18 and model.config.horizon == 6
     report = closed_loop_check(model, episodes(20, seed=99),
                                env_factory=lambda n, t: PointWorld(n, t))
     assert report["reproduction_rate"] >= 0.8, report
+
+
+def test_decode_context_draws_the_decoders_steps_from_the_whole_context() -> None:
+    rng = np.random.default_rng(0)
+    short = pt_loop._decoder_steps(rng, tiny(encoder_steps=18, decoder_steps=4))
+    long = pt_loop._decoder_steps(rng, tiny(encoder_steps=18, decoder_steps=4,
+                                            decode_context=True))
+    assert short.shape == long.shape == (32, 4)
+    assert short.max() < 6 and long.max() >= 6 and long.max() < 18  # h = 6, context 18
+    assert all(len(set(row.tolist())) == 4 for row in long)  # distinct steps per window
