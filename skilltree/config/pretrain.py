@@ -51,6 +51,11 @@ class PretrainConfig:
     """Score the decoder on every step of the encoder's context (`encoder_steps`), not only the
     skill's first h, so a code has to hold what stays the same over the context (the subtask)
     rather than what changes within h steps; execution still switches skill every h steps."""
+    effect_weight: float = field(default=0.0, metadata=OMIT_AT_DEFAULT)
+    """Weight of an auxiliary loss in which a head predicts, from a window's first state and its
+    code, the normalised state change over the encoder's context (`encoder_steps`, default h);
+    0 = off (the paper). A subtask is what it changes in the scene, so the code is pushed to
+    say which change is under way."""
     decoder_hidden: int = 128
     """Decoder hidden width (authors: 128)."""
     decoder_layers: int = 5

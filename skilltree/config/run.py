@@ -409,6 +409,8 @@ def config_problems(cfg: Config) -> list[str]:
     if p.decode_context and p.encoder_steps <= p.horizon:
         problems.append(f"pretrain.decode_context needs pretrain.encoder_steps > "
                         f"pretrain.horizon ({p.horizon}), got {p.encoder_steps}")
+    if p.effect_weight < 0:
+        problems.append(f"pretrain.effect_weight must be >= 0, got {p.effect_weight}")
     if t.skill_horizon != p.horizon:
         problems.append(f"train.skill_horizon ({t.skill_horizon}) must equal pretrain.horizon "
                         f"({p.horizon}), the skill model's horizon")

@@ -67,6 +67,9 @@ class SkillModelConfig:
     """Steps the encoder reads from a window's start; 0 = h (`encoder_window`)."""
     decode_context: bool = False
     """Train the decoder on the whole encoder window, not only its first h steps."""
+    effect_weight: float = 0.0
+    """Weight of the effect loss (the state change over the encoder window from the first
+    state and the code); 0 = no effect head."""
     decoder_hidden: int = 128
     """Width of each decoder hidden layer (authors' code: 128)."""
     decoder_layers: int = 5
@@ -119,6 +122,7 @@ class SkillModelConfig:
             encoder_hidden=config.encoder_hidden,
             encoder_steps=config.encoder_steps,
             decode_context=config.decode_context,
+            effect_weight=config.effect_weight,
             decoder_hidden=config.decoder_hidden,
             decoder_layers=config.decoder_layers,
             decoder_norm=config.decoder_norm,
@@ -152,6 +156,8 @@ class SkillModelConfig:
         if self.encoder_steps and self.encoder_steps < self.horizon:
             raise ValueError(f"encoder_steps must be 0 or >= horizon={self.horizon}, "
                              f"got {self.encoder_steps}")
+        if self.effect_weight < 0:
+            raise ValueError(f"effect_weight must be >= 0, got {self.effect_weight}")
         if self.action_norm not in ("none", "std"):
             raise ValueError(f"action_norm must be 'none' or 'std', got {self.action_norm!r}")
         if self.feature_names is not None and len(self.feature_names) != self.obs_dim:
@@ -189,11 +195,12 @@ class SkillModelConfig:
 
 def config_dict(config: Any) -> dict[str, Any]:
     """A model config as written to its JSON file: `encoder_steps`, `decode_context`,
-    `decoder_features`,
+    `effect_weight`, `decoder_features`,
     `decoder_conditioning` and `decoder_slots` only when not at their defaults, so a model of
     the default architecture is written exactly as before the options existed."""
     out = asdict(config)
-    for key, default in (("encoder_steps", 0), ("decode_context", False)):
+    for key, default in (("encoder_steps", 0), ("decode_context", False),
+                         ("effect_weight", 0.0)):
         if out.get(key) == default:
             out.pop(key)
     if out.get("decoder_features") is None:
@@ -244,6 +251,8 @@ class SkillLosses(NamedTuple):
     """(B, D) encoder outputs (for dead-code revival)."""
     indices: torch.Tensor
     """(B,) long code indices."""
+    effect: torch.Tensor | None = None
+    """Mean squared error of the predicted state change (None without an effect head)."""
 
 
 def dataset_moments(x: np.ndarray | torch.Tensor, dim: int, eps: float,
@@ -370,6 +379,12 @@ class SkillModel(nn.Module):
         self.prior = SoftDecisionTree(
             c.obs_dim, c.num_skills, depth=c.prior_depth, feature_names=c.feature_names
         )
+        if c.effect_weight > 0:  # only then, so models without it keep loading strictly
+            self.effect_head = nn.Sequential(
+                nn.Linear(c.obs_dim + c.latent_dim, c.decoder_hidden), nn.LeakyReLU(0.2),
+                nn.Linear(c.decoder_hidden, c.decoder_hidden), nn.LeakyReLU(0.2),
+                nn.Linear(c.decoder_hidden, c.obs_dim),
+            )
 
     # -- normalisation --------------------------------------------------------------------------
     @torch.no_grad()
@@ -483,7 +498,20 @@ class SkillModel(nn.Module):
         prior_ce = F.nll_loss(log_p, target)
         prior_acc = (log_p.argmax(1) == target).float().mean()
         total = recon + cb + self.config.beta * commit + prior_ce
-        return SkillLosses(total, recon, cb, commit, prior_ce, prior_acc.detach(), z_e, idx)
+        effect = None
+        if self.config.effect_weight > 0:
+            effect = self.effect_loss(obs_win, z_q_st)
+            total = total + self.config.effect_weight * effect
+        return SkillLosses(total, recon, cb, commit, prior_ce, prior_acc.detach(), z_e, idx,
+                           effect)
+
+    def effect_loss(self, obs_win: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """MSE of the effect head's prediction, from (s_0, z), of the normalised state change
+        s_c - s_0 over the encoder window (c = `encoder_window`; obs_win holds >= c + 1 states)."""
+        c = self.config.encoder_window
+        first, last = self.normalize_obs(obs_win[:, 0]), self.normalize_obs(obs_win[:, c])
+        pred = self.effect_head(torch.cat([first, z], -1))
+        return F.mse_loss(pred, last - first)
 
     # -- files ----------------------------------------------------------------------------------
     def save(self, path_prefix: str | Path) -> None:

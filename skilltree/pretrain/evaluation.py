@@ -26,8 +26,9 @@ def evaluate_windows(
             torch.from_numpy(obs[lo : lo + chunk]), torch.from_numpy(act[lo : lo + chunk])
         )
         n = out.indices.shape[0]
-        for key in ("recon", "codebook", "commitment", "prior_ce", "prior_acc"):
-            sums[key] = sums.get(key, 0.0) + float(getattr(out, key)) * n
+        for key in ("recon", "codebook", "commitment", "prior_ce", "prior_acc", "effect"):
+            if getattr(out, key) is not None:
+                sums[key] = sums.get(key, 0.0) + float(getattr(out, key)) * n
         indices.append(out.indices)
     model.train(was_training)
     idx = torch.cat(indices)

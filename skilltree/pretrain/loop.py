@@ -173,6 +173,8 @@ def _accumulate(ts: _TrainState, out: Any, used: torch.Tensor, k: int) -> None:
         ("perplexity", vq.perplexity(out.indices, k)),
     ):
         ts.interval[key] += float(value)
+    if out.effect is not None:  # a column only where the effect loss is on
+        ts.interval["effect"] = ts.interval.get("effect", 0.0) + float(out.effect)
     ts.interval["codes_used_batch"] += float(used.sum())
     ts.interval["n"] += 1.0
 

@@ -1,5 +1,5 @@
-"""`pretrain.encoder_steps`: an encoder that reads past the skill's h steps, a decoder that
-still executes h."""
+"""`pretrain.encoder_steps`, `decode_context` and `effect_weight`: an encoder that reads past
+the skill's h steps, a decoder that still executes h, and a head that predicts the code's effect."""
 
 from __future__ import annotations
 
@@ -61,20 +61,41 @@ def test_decode_context_scores_the_decoder_on_the_whole_context() -> None:
     torch.testing.assert_close(part.recon, ((pred - act[:, [6, 4]].reshape(8, 1)) ** 2).mean())
 
 
+def test_the_effect_loss_predicts_the_state_change_over_the_context() -> None:
+    m = model(encoder_steps=7, effect_weight=0.5)
+    obs, act = torch.randn(4, 8, 2), torch.rand(4, 7, 1) * 2 - 1
+    with torch.no_grad():
+        m.obs_mean.copy_(torch.tensor([1.0, -1.0]))
+        m.obs_std.copy_(torch.tensor([2.0, 0.5]))
+    out = m.compute_losses(obs, act)
+    first, last = (obs[:, 0] - m.obs_mean) / m.obs_std, (obs[:, 7] - m.obs_mean) / m.obs_std
+    pred = m.effect_head(torch.cat([first, m.codebook[out.indices]], -1))
+    torch.testing.assert_close(out.effect, ((pred - (last - first)) ** 2).mean())
+    torch.testing.assert_close(out.total, out.recon + out.codebook + 0.25 * out.commitment
+                               + out.prior_ce + 0.5 * out.effect)
+    m.zero_grad()
+    out.effect.backward()  # the effect reaches the encoder (straight through the code)
+    assert m.encoder.net[0].weight.grad.abs().sum() > 0
+    assert model().compute_losses(obs[:, :4], act[:, :3]).effect is None
+    assert not hasattr(model(), "effect_head")
+
+
 def test_default_files_are_unchanged_and_the_context_round_trips(tmp_path) -> None:
     plain = model()
     assert plain.config.encoder_window == 3
     plain.save(tmp_path / "p")
     stored = json.loads((tmp_path / "p.json").read_text())["config"]
-    assert "encoder_steps" not in stored and "decode_context" not in stored
-    assert not {"encoder_steps", "decode_context"} & set(fingerprint_fields(small()))
+    new = {"encoder_steps", "decode_context", "effect_weight"}
+    assert not new & set(stored) and not new & set(fingerprint_fields(small()))
     assert fingerprint_fields(small(encoder_steps=7))["encoder_steps"] == 7
-    m = model(encoder_steps=7, decode_context=True)
+    m = model(encoder_steps=7, decode_context=True, effect_weight=0.5)
     m.save(tmp_path / "m")
     again = SkillModel.load(tmp_path / "m")
     assert again.config == m.config
     obs, act = torch.randn(5, 8, 2), torch.rand(5, 7, 1)
     torch.testing.assert_close(again.encode(obs, act), m.encode(obs, act))
+    torch.testing.assert_close(again.compute_losses(obs, act).effect,
+                               m.compute_losses(obs, act).effect)
 
 
 def test_a_context_shorter_than_h_is_refused_before_any_work(capsys) -> None:
@@ -89,3 +110,5 @@ def test_a_context_shorter_than_h_is_refused_before_any_work(capsys) -> None:
     cfg = build_config("minikitchen-mkbl", file_overrides={"pretrain": {"decode_context": True}})
     assert any("pretrain.decode_context needs pretrain.encoder_steps > pretrain.horizon (10), "
                "got 0" in p for p in config_problems(cfg))
+    cfg = build_config("minikitchen-mkbl", file_overrides={"pretrain": {"effect_weight": -1}})
+    assert "pretrain.effect_weight must be >= 0, got -1.0" in config_problems(cfg)

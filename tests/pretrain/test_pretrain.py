@@ -343,12 +343,16 @@ def test_default_minikitchen_run_uses_most_codes_and_reproduces_demos(tmp_path) 
 
 def test_an_encoder_reading_ahead_trains_and_replays_point_world_demos(tmp_path) -> None:
     """With `encoder_steps` = 3h the windows, the prior refit's labels and the closed-loop
-    check's codes all come from the longer context, and the decoder still executes h steps."""
+    check's codes all come from the longer context, the decoder still executes h steps, and
+    the effect head (`effect_weight`) trains beside it."""
     run = RunDir(tmp_path / "run")
     cfg = tiny(steps=1000, batch_size=64, num_skills=8, encoder_hidden=32, decoder_hidden=32,
                eval_every=1000, checkpoint_every=10_000, val_fraction=0.0, encoder_steps=18,
-               decoder_steps=4)
+               decoder_steps=4, effect_weight=1.0)
     pretrain(cfg, episodes(80), None, run, resume=False, progress=False)
+    rows = read_metrics(run.file("metrics.csv"))
+    effect = [float(r["value"]) for r in rows if r["name"] == "train/effect"]
+    assert len(effect) > 10 and effect[-1] < effect[0]  # logged, and the head learns
     model = SkillModel.load(run.checkpoints / "skill_model")
     assert model.config.encoder_window == 18 and model.config.horizon == 6
     report = closed_loop_check(model, episodes(20, seed=99),
