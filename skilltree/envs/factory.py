@@ -97,7 +97,8 @@ def env_builder(preset: EnvPreset, seed: int, play: bool = False,
     return partial(cls, tasks=tasks, max_episode_steps=steps, seed=seed), seeding
 
 
-def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
+def adapt_dataset(preset: EnvPreset, data: OfflineDataset, play_env: Any | None = None
+                  ) -> OfflineDataset:
     """The dataset with observations in the layout of the preset's environment.
 
     Franka Kitchen: a Minari dataset recorded on gymnasium-robotics' `FrankaKitchen-v1` (e.g.
@@ -107,10 +108,17 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
     trains with no conversion step. Data already in the named layout (`skilltree collect`) is
     returned as is; any other width is refused with the expected layouts. With
     `obs_layout="relational"` the family's relational features are appended to data recorded
-    in the absolute layout (`_with_relational_features`).
+    in the absolute layout (`_with_relational_features`), whose names and function come from
+    `play_env` (the preset's play env; one is opened and closed here if None).
     """
     if preset.obs_layout == "relational":
-        return _with_relational_features(preset, data)
+        if play_env is not None:
+            return _with_relational_features(preset, data, play_env)
+        env = _play_env(preset)
+        try:
+            return _with_relational_features(preset, data, env)
+        finally:
+            env.close()
     if preset.family != "kitchen":
         return data
     kitchen = _kitchen_module(preset)
@@ -131,15 +139,12 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
     )
 
 
-def _with_relational_features(preset: EnvPreset, data: OfflineDataset) -> OfflineDataset:
+def _with_relational_features(preset: EnvPreset, data: OfflineDataset, env: Any
+                              ) -> OfflineDataset:
     """Play data recorded in the absolute layout (as `skilltree collect` writes it) with the
-    family's relational features appended, computed from each step's observation."""
-    env = _play_env(preset)
-    try:
-        names, absolute = tuple(env.feature_names), env.absolute_dim
-        relational = env.relational
-    finally:
-        env.close()
+    family's relational features appended, computed by the play env `env` from each step's
+    observation."""
+    names, absolute, relational = tuple(env.feature_names), env.absolute_dim, env.relational
     dim = int(data.observation_dim)
     if dim == len(names):
         return data
@@ -241,8 +246,12 @@ def load_play_data(preset: EnvPreset, dataset_ref: str) -> OfflineDataset:
             f"dataset '{dataset_ref}' not found under the dataset root; run "
             f"`skilltree collect --env {preset.name}` first (or pass --dataset ID_OR_PATH)"
         ) from None
-    data = adapt_dataset(preset, data)
-    obs_space, act_space = env_spaces(preset)
+    env = _play_env(preset)  # one env for the layout and the spaces (a MuJoCo compile each)
+    try:
+        data = adapt_dataset(preset, data, env)
+        obs_space, act_space = env.observation_space, env.action_space
+    finally:
+        env.close()
     data_file = _display(data.path / "data" / "main_data.hdf5")
     check_fits_env(
         data.episodes, source=f"{data_file} (for --env {preset.name})",
