@@ -56,6 +56,9 @@ class PretrainConfig:
     code, the normalised state change over the encoder's context (`encoder_steps`, default h);
     0 = off (the paper). A subtask is what it changes in the scene, so the code is pushed to
     say which change is under way."""
+    effect_features: tuple[str, ...] | None = field(default=None, metadata=OMIT_AT_DEFAULT)
+    """Observation features whose change the effect head predicts, as names or shell patterns
+    (e.g. the objects' states, leaving out the robot's own); None = all."""
     decoder_hidden: int = 128
     """Decoder hidden width (authors: 128)."""
     decoder_layers: int = 5

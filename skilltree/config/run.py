@@ -411,6 +411,8 @@ def config_problems(cfg: Config) -> list[str]:
                         f"pretrain.horizon ({p.horizon}), got {p.encoder_steps}")
     if p.effect_weight < 0:
         problems.append(f"pretrain.effect_weight must be >= 0, got {p.effect_weight}")
+    if p.effect_features is not None and p.effect_weight <= 0:
+        problems.append("pretrain.effect_features needs pretrain.effect_weight > 0")
     if t.skill_horizon != p.horizon:
         problems.append(f"train.skill_horizon ({t.skill_horizon}) must equal pretrain.horizon "
                         f"({p.horizon}), the skill model's horizon")

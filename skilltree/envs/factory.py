@@ -183,11 +183,12 @@ def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
 
 
 def check_feature_options(cfg: Config) -> None:
-    """Refuse, before any work, a feature pattern (`pretrain.decoder_features`) that matches
-    none of the env's observation features, and decoder slots (`pretrain.decoder_slots`) on an
-    observation without object bindings; every dataset a stage reads has the env's layout."""
-    patterns = cfg.pretrain.decoder_features
-    if patterns is None and not cfg.pretrain.decoder_slots:
+    """Refuse, before any work, a feature pattern (`pretrain.decoder_features`,
+    `pretrain.effect_features`) that matches none of the env's observation features, and
+    decoder slots (`pretrain.decoder_slots`) on an observation without object bindings; every
+    dataset a stage reads has the env's layout."""
+    patterns, effect = cfg.pretrain.decoder_features, cfg.pretrain.effect_features
+    if patterns is None and effect is None and not cfg.pretrain.decoder_slots:
         return
     env = _play_env(cfg.preset)
     try:
@@ -196,6 +197,8 @@ def check_feature_options(cfg: Config) -> None:
         env.close()
     if patterns is not None:
         match_features(patterns, names, "pretrain.decoder_features")
+    if effect is not None:
+        match_features(effect, names, "pretrain.effect_features")
     if cfg.pretrain.decoder_slots:
         binding_slots(names, "pretrain.decoder_slots")
 

@@ -70,6 +70,9 @@ class SkillModelConfig:
     effect_weight: float = 0.0
     """Weight of the effect loss (the state change over the encoder window from the first
     state and the code); 0 = no effect head."""
+    effect_features: tuple[str, ...] | None = None
+    """Names of the features whose change the effect head predicts, in observation order;
+    None = all."""
     decoder_hidden: int = 128
     """Width of each decoder hidden layer (authors' code: 128)."""
     decoder_layers: int = 5
@@ -123,6 +126,8 @@ class SkillModelConfig:
             encoder_steps=config.encoder_steps,
             decode_context=config.decode_context,
             effect_weight=config.effect_weight,
+            effect_features=None if config.effect_features is None else match_features(
+                config.effect_features, feature_names, "pretrain.effect_features"),
             decoder_hidden=config.decoder_hidden,
             decoder_layers=config.decoder_layers,
             decoder_norm=config.decoder_norm,
@@ -168,6 +173,10 @@ class SkillModelConfig:
             if self.feature_names is None or not self.decoder_features:
                 raise ValueError("decoder_features needs feature_names and at least one name")
             feature_indices(self.decoder_features, self.feature_names)
+        if self.effect_features is not None:
+            if self.feature_names is None or not self.effect_features:
+                raise ValueError("effect_features needs feature_names and at least one name")
+            feature_indices(self.effect_features, self.feature_names)
         return self
 
     @property
@@ -186,6 +195,12 @@ class SkillModelConfig:
             return None
         return [feature_indices(slot, self.feature_names or ()) for slot in self.decoder_slots]
 
+    def effect_indices(self) -> list[int] | None:
+        """Positions of the effect head's target features; None = all of them."""
+        if self.effect_features is None:
+            return None
+        return feature_indices(self.effect_features, self.feature_names or ())
+
     def decoder_obs_indices(self) -> list[int] | None:
         """Positions of the decoder's features in the observation; None = all of them."""
         if self.decoder_features is None:
@@ -195,12 +210,12 @@ class SkillModelConfig:
 
 def config_dict(config: Any) -> dict[str, Any]:
     """A model config as written to its JSON file: `encoder_steps`, `decode_context`,
-    `effect_weight`, `decoder_features`,
+    `effect_weight`, `effect_features`, `decoder_features`,
     `decoder_conditioning` and `decoder_slots` only when not at their defaults, so a model of
     the default architecture is written exactly as before the options existed."""
     out = asdict(config)
     for key, default in (("encoder_steps", 0), ("decode_context", False),
-                         ("effect_weight", 0.0)):
+                         ("effect_weight", 0.0), ("effect_features", None)):
         if out.get(key) == default:
             out.pop(key)
     if out.get("decoder_features") is None:
@@ -217,7 +232,7 @@ def config_from_json(stored: dict[str, Any], config_cls: type) -> dict[str, Any]
     lists back as the tuples the frozen config holds (JSON has only lists)."""
     known = {f.name for f in fields(config_cls)}
     raw = {k: v for k, v in stored.items() if k in known}
-    for key in ("feature_names", "decoder_features"):
+    for key in ("feature_names", "decoder_features", "effect_features"):
         if raw.get(key) is not None:
             raw[key] = tuple(raw[key])
     if raw.get("decoder_slots") is not None:
@@ -380,10 +395,12 @@ class SkillModel(nn.Module):
             c.obs_dim, c.num_skills, depth=c.prior_depth, feature_names=c.feature_names
         )
         if c.effect_weight > 0:  # only then, so models without it keep loading strictly
+            self.effect_index = c.effect_indices()
+            out_dim = c.obs_dim if self.effect_index is None else len(self.effect_index)
             self.effect_head = nn.Sequential(
                 nn.Linear(c.obs_dim + c.latent_dim, c.decoder_hidden), nn.LeakyReLU(0.2),
                 nn.Linear(c.decoder_hidden, c.decoder_hidden), nn.LeakyReLU(0.2),
-                nn.Linear(c.decoder_hidden, c.obs_dim),
+                nn.Linear(c.decoder_hidden, out_dim),
             )
 
     # -- normalisation --------------------------------------------------------------------------
@@ -507,11 +524,14 @@ class SkillModel(nn.Module):
 
     def effect_loss(self, obs_win: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """MSE of the effect head's prediction, from (s_0, z), of the normalised state change
-        s_c - s_0 over the encoder window (c = `encoder_window`; obs_win holds >= c + 1 states)."""
+        s_c - s_0 over the encoder window (c = `encoder_window`; obs_win holds >= c + 1 states)
+        in the `effect_features`."""
         c = self.config.encoder_window
         first, last = self.normalize_obs(obs_win[:, 0]), self.normalize_obs(obs_win[:, c])
         pred = self.effect_head(torch.cat([first, z], -1))
-        return F.mse_loss(pred, last - first)
+        change = last - first
+        return F.mse_loss(pred, change if self.effect_index is None
+                          else change[:, self.effect_index])
 
     # -- files ----------------------------------------------------------------------------------
     def save(self, path_prefix: str | Path) -> None:

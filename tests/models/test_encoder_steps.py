@@ -80,12 +80,35 @@ def test_the_effect_loss_predicts_the_state_change_over_the_context() -> None:
     assert not hasattr(model(), "effect_head")
 
 
+def test_effect_features_narrow_the_predicted_change(tmp_path, capsys) -> None:
+    torch.manual_seed(0)
+    cfg = SkillModelConfig.from_pretrain(small(encoder_steps=7, effect_weight=1.0,
+                                               effect_features=("kettle_*",)),
+                                         3, 1, ("joint", "kettle_x", "kettle_y"))
+    assert cfg.effect_features == ("kettle_x", "kettle_y") and cfg.effect_indices() == [1, 2]
+    m = SkillModel(cfg).eval()
+    assert m.effect_head[-1].out_features == 2
+    obs, act = torch.randn(4, 8, 3), torch.rand(4, 7, 1) * 2 - 1
+    out = m.compute_losses(obs, act)
+    change = m.normalize_obs(obs[:, 7]) - m.normalize_obs(obs[:, 0])
+    pred = m.effect_head(torch.cat([m.normalize_obs(obs[:, 0]), m.codebook[out.indices]], -1))
+    torch.testing.assert_close(out.effect, ((pred - change[:, 1:]) ** 2).mean())
+    m.save(tmp_path / "e")
+    assert SkillModel.load(tmp_path / "e").config == cfg
+    cfg = build_config("minikitchen-mkbl",
+                       file_overrides={"pretrain": {"effect_features": ["kettle_*"]}})
+    assert "pretrain.effect_features needs pretrain.effect_weight > 0" in config_problems(cfg)
+    assert main(["pretrain", "--env", "minikitchen-mkbl", "--pretrain.effect-weight", "1",
+                 "--pretrain.effect-features", "nosuch_*", "--no-progress"]) != 0
+    assert "pretrain.effect_features: 'nosuch_*' matches none" in capsys.readouterr().err
+
+
 def test_default_files_are_unchanged_and_the_context_round_trips(tmp_path) -> None:
     plain = model()
     assert plain.config.encoder_window == 3
     plain.save(tmp_path / "p")
     stored = json.loads((tmp_path / "p.json").read_text())["config"]
-    new = {"encoder_steps", "decode_context", "effect_weight"}
+    new = {"encoder_steps", "decode_context", "effect_weight", "effect_features"}
     assert not new & set(stored) and not new & set(fingerprint_fields(small()))
     assert fingerprint_fields(small(encoder_steps=7))["encoder_steps"] == 7
     m = model(encoder_steps=7, decode_context=True, effect_weight=0.5)
