@@ -1,8 +1,9 @@
 """The discrete skill model of Stage 1: window encoder, VQ codebook, closed-loop decoder, prior.
 
-- Encoder q(s_{t:t+h}, a_{t:t+h}) -> z_e in R^D over the h steps cat(s_t, a_t) of a window:
-  a flat MLP by default, or the authors' LSTM (the MLP does better in the closed-loop check,
-  per step and per second; docs/design.md, "Where we depart from the authors' code").
+- Encoder q(s_{t:t+h}, a_{t:t+h}) -> z_e in R^D over the h steps cat(s_t, a_t) of a window
+  (or a longer context, `encoder_steps`): a flat MLP by default, or the authors' LSTM
+  (`skilltree.models.encoder`; the MLP does better in the closed-loop check, per step and per
+  second; docs/design.md, "Where we depart from the authors' code").
 - Codebook of K codes in R^D, nearest-code quantisation, straight-through gradient.
 - Decoder = low-level policy pi_l(a_t | s_t, z): an MLP applied at EVERY step to cat(s_t, z)
   (closed loop), with a tanh output, in training and in execution alike (the authors' code
@@ -35,6 +36,13 @@ from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
 from skilltree.models import vq
 from skilltree.models.decoder import Conditioning, SkillDecoder
+from skilltree.models.encoder import (
+    add_action_statistics,
+    dataset_moments,
+    encoder_actions,
+    fit_action_statistics,
+    make_encoder,
+)
 from skilltree.models.features import feature_indices, match_features
 from skilltree.models.slots import binding_slots
 from skilltree.models.soft_tree import SoftDecisionTree
@@ -210,13 +218,13 @@ class SkillModelConfig:
 
 def config_dict(config: Any) -> dict[str, Any]:
     """A model config as written to its JSON file: `encoder_steps`, `decode_context`,
-    `effect_weight`, `effect_features`, `decoder_features`,
-    `decoder_conditioning` and `decoder_slots` only when not at their defaults, so a model of
-    the default architecture is written exactly as before the options existed."""
+    `effect_weight`, `effect_features`, `decoder_features`, `decoder_conditioning` and
+    `decoder_slots` only when not at their defaults, so a model of the default architecture is
+    written exactly as before the options existed."""
     out = asdict(config)
     for key, default in (("encoder_steps", 0), ("decode_context", False),
                          ("effect_weight", 0.0), ("effect_features", None)):
-        if out.get(key) == default:
+        if key in out and out[key] == default:  # SPiRL's config has none of these
             out.pop(key)
     if out.get("decoder_features") is None:
         out.pop("decoder_features", None)
@@ -253,7 +261,8 @@ class SkillLosses(NamedTuple):
     """One batch's Stage-1 losses and the quantities the training loop logs."""
 
     total: torch.Tensor
-    """recon + codebook + beta * commitment + prior_ce (the prior's term reaches only the prior)."""
+    """recon + codebook + beta * commitment + prior_ce (+ effect_weight * effect); the prior's
+    term reaches only the prior."""
     recon: torch.Tensor
     """Mean squared action error of the decoder over the window's `decoder_window` steps."""
     codebook: torch.Tensor
@@ -270,47 +279,6 @@ class SkillLosses(NamedTuple):
     """Mean squared error of the predicted state change (None without an effect head)."""
 
 
-def dataset_moments(x: np.ndarray | torch.Tensor, dim: int, eps: float,
-                    what: str = "values") -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-feature float32 mean and std of (N, dim) data, computed in float64; a std below `eps`
-    becomes 1, so a near-constant feature is only centred."""
-    x = torch.as_tensor(np.asarray(x), dtype=torch.float64)
-    if x.dim() != 2 or x.shape[1] != dim:
-        raise ValueError(f"expected (N, {dim}) {what}, got {tuple(x.shape)}")
-    mean, std = x.mean(0), x.std(0, unbiased=False)
-    std = torch.where(std < eps, torch.ones_like(std), std)
-    return mean.float(), std.float()
-
-
-def add_action_statistics(module: nn.Module, act_dim: int, action_norm: str) -> None:
-    """Register `act_mean` / `act_std` (act_dim,) on a skill model whose encoder reads
-    standardised actions (`action_norm='std'`); only then, so models saved without them keep
-    loading strictly."""
-    if action_norm == "std":
-        module.register_buffer("act_mean", torch.zeros(act_dim))
-        module.register_buffer("act_std", torch.ones(act_dim))
-
-
-@torch.no_grad()
-def fit_action_statistics(module: nn.Module, actions: np.ndarray | torch.Tensor, act_dim: int,
-                          eps: float) -> None:
-    """Set `module`'s action mean/std from (M, act_dim) dataset actions clipped to [-1, 1], as
-    the model reads them (float64 statistics)."""
-    act = torch.as_tensor(np.asarray(actions), dtype=torch.float64).clamp(-1.0, 1.0)
-    mean, std = dataset_moments(act, act_dim, eps, "actions")
-    module.act_mean.copy_(mean)
-    module.act_std.copy_(std)
-
-
-def encoder_actions(module: nn.Module, act_win: torch.Tensor, action_norm: str) -> torch.Tensor:
-    """The actions a skill encoder reads: clipped to [-1, 1], the range environments execute,
-    and standardised with `module`'s statistics when `action_norm='std'` (float32)."""
-    act_win = torch.as_tensor(act_win, dtype=torch.float32).clamp(-1.0, 1.0)
-    if action_norm == "std":
-        act_win = (act_win - module.act_mean) / module.act_std
-    return act_win
-
-
 def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
                         act_std: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared action error over rows and dimensions; with `act_std` (act_dim,) each
@@ -318,44 +286,6 @@ def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor,
     if act_std is None:
         return F.mse_loss(pred, target)  # the same kernel as before the option, bit for bit
     return (((pred - target) / act_std) ** 2).mean()
-
-
-class _LSTMEncoder(nn.Module):
-    """Per-step Linear, one LSTM layer, then Linear-LeakyReLU-Linear on the last step's output."""
-
-    def __init__(self, in_dim: int, hidden: int, out_dim: int):
-        super().__init__()
-        self.embed = nn.Linear(in_dim, hidden)
-        self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
-        self.head = nn.Sequential(
-            nn.Linear(hidden, hidden), nn.LeakyReLU(0.2), nn.Linear(hidden, out_dim)
-        )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out, _ = self.lstm(self.embed(x))
-        return self.head(out[:, -1])
-
-
-class _MLPEncoder(nn.Module):
-    """The whole window flattened into a 2-hidden-layer MLP (needs a fixed window length)."""
-
-    def __init__(self, in_dim: int, horizon: int, hidden: int, out_dim: int):
-        super().__init__()
-        self.horizon = horizon
-        self.net = nn.Sequential(
-            nn.Linear(in_dim * horizon, hidden),
-            nn.LeakyReLU(0.2),
-            nn.Linear(hidden, hidden),
-            nn.LeakyReLU(0.2),
-            nn.Linear(hidden, out_dim),
-        )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.shape[1] != self.horizon:
-            raise ValueError(
-                f"the MLP encoder needs windows of {self.horizon} steps, got {x.shape[1]}"
-            )
-        return self.net(x.reshape(x.shape[0], -1))
 
 
 class SkillModel(nn.Module):
@@ -374,13 +304,8 @@ class SkillModel(nn.Module):
         self.register_buffer("obs_std", torch.ones(c.obs_dim))
         add_action_statistics(self, c.act_dim, c.action_norm)
         step_dim = c.obs_dim + c.act_dim
-        if c.encoder == "lstm":
-            self.encoder: nn.Module = _LSTMEncoder(step_dim, c.encoder_hidden, c.latent_dim)
-        elif c.encoder == "mlp":
-            self.encoder = _MLPEncoder(step_dim, c.encoder_window, c.encoder_hidden,
-                                       c.latent_dim)
-        else:
-            raise ValueError(f"encoder must be 'lstm' or 'mlp', got {c.encoder!r}")
+        self.encoder = make_encoder(c.encoder, step_dim, c.encoder_window, c.encoder_hidden,
+                                    c.latent_dim)
         # Small uniform init as in the VQ-VAE reference code; `pretrain` re-initialises the codes
         # from encoder outputs of the first batch, so this only matters for untrained models.
         self.codebook = nn.Parameter(

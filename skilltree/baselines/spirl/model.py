@@ -30,16 +30,18 @@ from skilltree.config.pretrain import PretrainConfig
 from skilltree.errors import ArtifactError
 from skilltree.io import read_json, write_json
 from skilltree.models.decoder import Conditioning
+from skilltree.models.encoder import (
+    add_action_statistics,
+    dataset_moments,
+    encoder_actions,
+    fit_action_statistics,
+)
 from skilltree.models.features import match_features
 from skilltree.models.skill_model import (
     SkillModel,
     SkillModelConfig,
-    add_action_statistics,
     config_dict,
     config_from_json,
-    dataset_moments,
-    encoder_actions,
-    fit_action_statistics,
     reconstruction_loss,
 )
 from skilltree.models.slots import binding_slots
