@@ -4,8 +4,8 @@
 task-free play variant), in this process or split over worker processes
 (`skilltree.envs.parallel`); `load_play_data` opens the dataset a run learns from, puts its
 observations in the layout of the preset's environment (`adapt_dataset`) and checks it against
-that environment's spaces (`env_spaces`). A new environment family is added here and in
-`skilltree.config.presets`.
+the spaces of that environment's play variant (the task does not change them). A new
+environment family is added here and in `skilltree.config.presets`.
 """
 
 from __future__ import annotations
@@ -112,13 +112,12 @@ def adapt_dataset(preset: EnvPreset, data: OfflineDataset, play_env: Any | None 
     `play_env` (the preset's play env; one is opened and closed here if None).
     """
     if preset.obs_layout == "relational":
-        if play_env is not None:
-            return _with_relational_features(preset, data, play_env)
-        env = _play_env(preset)
+        env = play_env if play_env is not None else _play_env(preset)
         try:
             return _with_relational_features(preset, data, env)
         finally:
-            env.close()
+            if play_env is None:
+                env.close()
     if preset.family != "kitchen":
         return data
     kitchen = _kitchen_module(preset)
@@ -170,16 +169,6 @@ def _play_env(preset: EnvPreset) -> Any:
     if preset.family == "office":
         return _ogbench_module(preset, "cube").CubeTaskEnv(obs_layout=preset.obs_layout)
     raise SkillTreeError(f"no environment for family '{preset.family}'")
-
-
-def env_spaces(preset: EnvPreset) -> tuple[gym.Space, gym.Space]:
-    """(observation space, action space) of one env of the preset's family, in the layout the
-    stages use (the play env: the task does not change the spaces)."""
-    env = _play_env(preset)
-    try:
-        return env.observation_space, env.action_space
-    finally:
-        env.close()
 
 
 def check_feature_options(cfg: Config) -> None:

@@ -222,17 +222,16 @@ def config_dict(config: Any) -> dict[str, Any]:
     `decoder_slots` only when not at their defaults, so a model of the default architecture is
     written exactly as before the options existed."""
     out = asdict(config)
-    for key, default in (("encoder_steps", 0), ("decode_context", False),
-                         ("effect_weight", 0.0), ("effect_features", None)):
-        if key in out and out[key] == default:  # SPiRL's config has none of these
+    for key, default in _OMITTED_AT_DEFAULT:
+        if key in out and out[key] == default:  # SPiRL's config has only some of them
             out.pop(key)
-    if out.get("decoder_features") is None:
-        out.pop("decoder_features", None)
-    if out.get("decoder_conditioning") == "concat":
-        out.pop("decoder_conditioning", None)
-    if out.get("decoder_slots", 0) is None:
-        out.pop("decoder_slots")
     return out
+
+
+_OMITTED_AT_DEFAULT = (("encoder_steps", 0), ("decode_context", False), ("effect_weight", 0.0),
+                       ("effect_features", None), ("decoder_features", None),
+                       ("decoder_conditioning", "concat"), ("decoder_slots", None))
+"""(field, default) of the model-file fields written only when not at their defaults."""
 
 
 def config_from_json(stored: dict[str, Any], config_cls: type) -> dict[str, Any]:

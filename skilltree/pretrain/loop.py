@@ -148,11 +148,12 @@ def _restore(ckpt: Checkpoint, model: SkillModel, opt: torch.optim.Optimizer, ts
     ts.interval = {key: float(v) for key, v in ckpt.meta["interval"].items()}
 
 
-def _decoder_steps(rng: np.random.Generator, config: PretrainConfig) -> torch.Tensor | None:
-    """(B, m) distinct random step indices per window, from the sampler's RNG (checkpointed)."""
-    m, h = config.decoder_steps, config.horizon
-    if config.decode_context:  # the decoder is trained on the encoder's whole context
-        h = config.encoder_steps or config.horizon
+def _decoder_steps(rng: np.random.Generator, config: PretrainConfig, window: int
+                   ) -> torch.Tensor | None:
+    """(B, m) distinct random step indices among the `window` steps of each window on which the
+    decoder is trained (`SkillModelConfig.decoder_window`), from the sampler's RNG
+    (checkpointed)."""
+    m, h = config.decoder_steps, window
     if m <= 0 or m >= h:
         return None
     keys = rng.random((config.batch_size, h))
@@ -225,7 +226,8 @@ def _pretrain(
 
     # Data: split by trajectory, one sampler for training, fixed windows for validation.
     train_eps, val_eps = split_by_trajectory(episodes, config.val_fraction, config.seed)
-    steps = config.encoder_steps or config.horizon  # the encoder's context, >= h
+    model_config = SkillModelConfig.from_pretrain(config, obs_dim, act_dim, feature_names)
+    steps = model_config.encoder_window  # the encoder's context, >= h
     sampler = WindowSampler(train_eps, config.horizon, seed=config.seed, steps=steps)
     val_source = "held_out"
     if val_eps and any(ep.length >= config.horizon for ep in val_eps):
@@ -237,7 +239,7 @@ def _pretrain(
 
     # Model and optimiser (model init from the global torch RNG, seeded here).
     torch.manual_seed(config.seed)
-    model = SkillModel(SkillModelConfig.from_pretrain(config, obs_dim, act_dim, feature_names))
+    model = SkillModel(model_config)
     model.set_normalization(np.concatenate([ep.observations for ep in train_eps]),
                             np.concatenate([ep.actions for ep in train_eps]))
     model.train()
@@ -268,7 +270,7 @@ def _pretrain(
             while ts.step < config.steps:
                 obs_np, act_np = sampler.sample(config.batch_size)
                 obs, act = torch.from_numpy(obs_np), torch.from_numpy(act_np)
-                dec_steps = _decoder_steps(sampler.rng, config)
+                dec_steps = _decoder_steps(sampler.rng, config, model_config.decoder_window)
                 if ts.step == 0:
                     init_codebook_from_data(model, obs, act, ts.usage.revive_gen)
                 out = model.compute_losses(obs, act, dec_steps)

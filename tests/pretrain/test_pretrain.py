@@ -17,7 +17,7 @@ from skilltree.data.episode import Episode
 from skilltree.data.windows import split_by_trajectory
 from skilltree.envs.minikitchen import FEATURE_NAMES, SUBTASKS, generate_play_episodes
 from skilltree.errors import ArtifactError
-from skilltree.models.skill_model import SkillModel
+from skilltree.models.skill_model import SkillModel, SkillModelConfig
 from skilltree.pretrain import PretrainConfig, closed_loop_check, pretrain
 from skilltree.runs import RunDir, read_metrics
 
@@ -362,9 +362,13 @@ def test_an_encoder_reading_ahead_trains_and_replays_point_world_demos(tmp_path)
 
 def test_decode_context_draws_the_decoders_steps_from_the_whole_context() -> None:
     rng = np.random.default_rng(0)
-    short = pt_loop._decoder_steps(rng, tiny(encoder_steps=18, decoder_steps=4))
-    long = pt_loop._decoder_steps(rng, tiny(encoder_steps=18, decoder_steps=4,
-                                            decode_context=True))
+
+    def draw(cfg: PretrainConfig):
+        window = SkillModelConfig.from_pretrain(cfg, 2, 2, None).decoder_window
+        return pt_loop._decoder_steps(rng, cfg, window)
+
+    short = draw(tiny(encoder_steps=18, decoder_steps=4))
+    long = draw(tiny(encoder_steps=18, decoder_steps=4, decode_context=True))
     assert short.shape == long.shape == (32, 4)
     assert short.max() < 6 and long.max() >= 6 and long.max() < 18  # h = 6, context 18
     assert all(len(set(row.tolist())) == 4 for row in long)  # distinct steps per window
